@@ -1,0 +1,6 @@
+"""The car: parameters, the controller's nominal model (eq. 1) and the plant."""
+
+from .nominal import INPUT_NAMES, NU, NX, STATE_NAMES, NominalModel
+from .params import PAPER_CAR, VehicleParams
+
+__all__ = ["NominalModel", "VehicleParams", "PAPER_CAR", "NX", "NU", "STATE_NAMES", "INPUT_NAMES"]
