@@ -1,0 +1,97 @@
+"""Compile CasADi functions to native code at run time, with a build cache.
+
+:func:`compiled` turns a CasADi :class:`casadi.Function` into an equivalent function
+backed by generated C code compiled to a shared library (``-O3``), loaded with
+``casadi.external``. Builds are cached under ``$PLATOONMPC_CACHE`` (default
+``~/.cache/platoonmpc/codegen``), keyed by a hash of the generated source and the
+compiler command, so a second run starts instantly. Where no C compiler is found (or
+compiling fails, or ``PLATOONMPC_NO_CODEGEN=1``), the original — slower, interpreted —
+function is returned and a single warning says so once per process.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+import threading
+import warnings
+from pathlib import Path
+
+import casadi as ca
+
+_LOCK = threading.Lock()
+_WARNED = False
+_CFLAGS = ("-O3", "-fPIC", "-shared", "-march=native")
+
+
+def cache_dir() -> Path:
+    """Directory holding compiled libraries (created on demand)."""
+    root = os.environ.get("PLATOONMPC_CACHE")
+    base = Path(root) if root else Path.home() / ".cache" / "platoonmpc"
+    return base / "codegen"
+
+
+def find_compiler() -> str | None:
+    """The C compiler to use: ``$CC`` if set and found, else cc, gcc or clang."""
+    for name in (os.environ.get("CC"), "cc", "gcc", "clang"):
+        if name and shutil.which(name):
+            return shutil.which(name)
+    return None
+
+
+def _warn_once(reason: str) -> None:
+    global _WARNED
+    with _LOCK:
+        if _WARNED:
+            return
+        _WARNED = True
+    warnings.warn(
+        f"platoonmpc: {reason}; using CasADi's interpreted functions instead of compiled "
+        "C (correct, but several times slower)", RuntimeWarning, stacklevel=3,
+    )
+
+
+def compiled(fn: ca.Function) -> ca.Function:
+    """Return ``fn`` compiled to native code (cached), or ``fn`` itself as fallback.
+
+    Parameters
+    ----------
+    fn : casadi.Function
+        Any CasADi function (SX or MX based) that supports code generation.
+    """
+    if os.environ.get("PLATOONMPC_NO_CODEGEN") == "1":
+        _warn_once("code generation disabled by PLATOONMPC_NO_CODEGEN=1")
+        return fn
+    cc = find_compiler()
+    if cc is None:
+        _warn_once("no C compiler found")
+        return fn
+    with tempfile.TemporaryDirectory() as tmp:
+        cname = f"{fn.name()}.c"
+        gen = ca.CodeGenerator(cname, {"with_header": False})
+        gen.add(fn)
+        cwd = os.getcwd()
+        try:
+            os.chdir(tmp)
+            gen.generate()
+        finally:
+            os.chdir(cwd)
+        source = Path(tmp, cname).read_bytes()
+    key = hashlib.sha256(source + " ".join((cc,) + _CFLAGS).encode()).hexdigest()[:20]
+    lib = cache_dir() / f"{fn.name()}_{key}.so"
+    if not lib.exists():
+        lib.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(dir=lib.parent) as tmp:
+            src = Path(tmp, cname)
+            src.write_bytes(source)
+            out = Path(tmp, lib.name)
+            proc = subprocess.run([cc, *_CFLAGS, str(src), "-o", str(out)],
+                                  capture_output=True, text=True)
+            if proc.returncode != 0:
+                _warn_once(f"compiling {fn.name()} failed ({proc.stderr.strip()[:200]})")
+                return fn
+            os.replace(out, lib)  # atomic: concurrent builders never see a partial file
+    return ca.external(fn.name(), str(lib))
