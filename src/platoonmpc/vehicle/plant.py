@@ -1,0 +1,198 @@
+"""Plants: the "real" cars the simulator drives and the controller does not know.
+
+A plant is any object satisfying :class:`Plant`: ``reset(state)``, ``step(u, dt)`` and a
+``state`` read-out, all in the 6-state ``[X, Y, phi, vx, vy, omega]`` of eq. (1) (m, m,
+rad, m/s, m/s, rad/s) and the input ``u = [D, delta]`` (normalised drive/brake in
+[-1, 1], front steering angle in rad). Two are bundled:
+
+* :class:`DualTrackPlant` — the stand-in for the paper's Vehicle Body 3DOF block
+  (Section II): load transfer, Pacejka tires with combined slip, drag, rolling
+  resistance, actuator lags, friction-limited braking, power-limited rear drive; seeded
+  process and measurement noise. Equations in :mod:`.plant_model` and docs/plant.md.
+* :class:`NominalPlant` — eq. (1) itself, integrated by RK4; with the default step it
+  reproduces ``NominalModel(params).step`` (zero model mismatch).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Protocol, runtime_checkable
+
+import casadi as ca
+import numpy as np
+
+from .nominal import NU, NX, dynamics_expr, rk4_expr
+from .params import PAPER_CAR, VehicleParams
+from .plant_model import INTERNAL_NAMES, NW, NZ, plant_integrator
+from .plant_params import PlantNoise, PlantParams
+
+DT_MAX = 1.0  # s: longest step() accepted
+
+
+@runtime_checkable
+class Plant(Protocol):
+    """What the simulator needs of a car: set it, drive it, read it."""
+
+    @property
+    def state(self) -> np.ndarray:
+        """True 6-state ``[X, Y, phi, vx, vy, omega]`` (a copy)."""
+
+    def reset(self, state) -> None:
+        """Place the car at the 6-state ``state``."""
+
+    def step(self, u, dt: float) -> np.ndarray:
+        """Hold ``u = [D, delta]`` for ``dt`` seconds; return the new 6-state."""
+
+
+def check_vector(name: str, value, n: int) -> np.ndarray:
+    """``value`` as a finite float vector of ``n`` entries, or ValueError naming ``name``."""
+    arr = np.asarray(value, dtype=float)
+    if arr.size != n or arr.ndim > 2:
+        raise ValueError(f"{name} must have {n} entries, got shape {arr.shape}")
+    arr = arr.reshape(n)
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be finite, got {arr.tolist()}")
+    return arr
+
+
+def check_dt(dt) -> float:
+    """``dt`` as a float in (0, DT_MAX] s, or ValueError naming ``dt``."""
+    try:
+        dt = float(dt)
+    except (TypeError, ValueError):
+        raise ValueError(f"dt must be a number of seconds, got {dt!r}") from None
+    if not (0.0 < dt <= DT_MAX):
+        raise ValueError(f"dt must be in (0, {DT_MAX}] s, got {dt}")
+    return dt
+
+
+def sub_steps(dt: float, max_step: float) -> int:
+    """Number of equal sub-steps of at most ``max_step`` covering ``dt`` (1e-9 slack)."""
+    return max(1, math.ceil(dt / max_step - 1e-9))
+
+
+class DualTrackPlant:
+    """Dual-track "real car": the paper's Vehicle Body 3DOF block stand-in.
+
+    Parameters
+    ----------
+    params : PlantParams
+        Physics (defaults: the paper's car, calibrated to ``PAPER_CAR``).
+    noise : PlantNoise
+        Process/measurement noise standard deviations (default: none).
+    seed : int, numpy.random.Generator or None
+        Source of the noise; the same seed gives the same trajectory.
+    max_step : float
+        Largest internal RK4 step [s], in (0, 5e-3]; each ``step(u, dt)`` uses
+        ``ceil(dt / max_step)`` equal sub-steps inside one compiled CasADi call.
+
+    Notes
+    -----
+    The car starts at rest at the origin; call :meth:`reset` to place it.
+    Commands outside the actuator ranges are saturated (|D| ≤ 1, |δ| ≤ steer_max), as
+    real actuators do. The internal state (:attr:`internal_state`, names in
+    :data:`INTERNAL_NAMES`) adds actuator positions and lagged load-transfer
+    accelerations to the 6 body states.
+    """
+
+    def __init__(self, params: PlantParams | None = None, noise: PlantNoise | None = None,
+                 seed: int | np.random.Generator | None = None, max_step: float = 2.5e-3):
+        if not (0.0 < max_step <= 5e-3):
+            raise ValueError(f"max_step must be in (0, 5e-3] s, got {max_step}")
+        self.params = params if params is not None else PlantParams()
+        self.noise = noise if noise is not None else PlantNoise()
+        self.max_step = float(max_step)
+        self._rng = np.random.default_rng(seed)
+        self._w_std = np.asarray(self.noise.process_std, dtype=float)
+        self._y_std = np.asarray(self.noise.measurement_std, dtype=float)
+        self._w = np.zeros(NW)
+        self._z = np.zeros(NZ)
+
+    @property
+    def state(self) -> np.ndarray:
+        """True 6-state ``[X, Y, phi, vx, vy, omega]`` (a copy)."""
+        return self._z[:NX].copy()
+
+    @property
+    def internal_state(self) -> np.ndarray:
+        """Full internal state, entries named by :data:`INTERNAL_NAMES` (a copy)."""
+        return self._z.copy()
+
+    def reset(self, state, u=None) -> None:
+        """Place the car at ``state`` (6) with actuators at ``u`` (default [0, 0]).
+
+        The load-transfer accelerations start at zero (car settled).
+        """
+        x = check_vector("state", state, NX)
+        a = np.zeros(NU) if u is None else check_vector("u", u, NU)
+        self._z = np.concatenate([x, a[::-1], np.zeros(2)])
+
+    def step(self, u, dt: float = 0.1) -> np.ndarray:
+        """Hold the command ``u = [D, delta]`` for ``dt`` [s]; return the true 6-state."""
+        u = check_vector("u", u, NU)
+        dt = check_dt(dt)
+        n = sub_steps(dt, self.max_step)
+        if self._w_std.any():
+            self._w = self._w_std * self._rng.standard_normal(NW)
+        z = plant_integrator(self.params, n)(self._z, u, self._w, dt / n)
+        self._z = np.asarray(z).ravel()
+        return self._z[:NX].copy()
+
+    def measure(self) -> np.ndarray:
+        """The 6-state with seeded Gaussian measurement noise (``noise.measurement_std``)."""
+        y = self._z[:NX].copy()
+        if self._y_std.any():
+            y += self._y_std * self._rng.standard_normal(NX)
+        return y
+
+
+class NominalPlant:
+    """Eq. (1) as a plant: the nominal model integrated by RK4 (no noise).
+
+    Parameters
+    ----------
+    params : VehicleParams
+        The car's nominal parameters.
+    max_step : float
+        Largest RK4 sub-step [s]. The default 0.05 s makes ``step(u, 0.1)`` the very
+        map of ``NominalModel(params, Ts=0.1, n_sub=2)`` (zero residual for a GP); pass
+        e.g. 2.5e-3 for an accurate integration of the continuous model.
+    """
+
+    def __init__(self, params: VehicleParams = PAPER_CAR, max_step: float = 0.05):
+        if not (0.0 < max_step <= 0.1):
+            raise ValueError(f"max_step must be in (0, 0.1] s, got {max_step}")
+        self.params = params
+        self.max_step = float(max_step)
+        self._x = np.zeros(NX)
+        self._maps: dict[float, ca.Function] = {}
+
+    @property
+    def state(self) -> np.ndarray:
+        """True 6-state ``[X, Y, phi, vx, vy, omega]`` (a copy)."""
+        return self._x.copy()
+
+    def reset(self, state) -> None:
+        """Place the car at the 6-state ``state``."""
+        self._x = check_vector("state", state, NX)
+
+    def step(self, u, dt: float = 0.1) -> np.ndarray:
+        """Hold ``u = [D, delta]`` for ``dt`` [s] (RK4, ``ceil(dt/max_step)`` steps)."""
+        u = check_vector("u", u, NU)
+        dt = check_dt(dt)
+        f = self._maps.get(dt)
+        if f is None:
+            x = ca.SX.sym("x", NX)
+            us = ca.SX.sym("u", NU)
+            xn = rk4_expr(lambda a, b: dynamics_expr(self.params, a, b), x, us, dt,
+                          sub_steps(dt, self.max_step))
+            f = self._maps[dt] = ca.Function("nominal_plant", [x, us], [xn])
+        self._x = np.asarray(f(self._x, u)).ravel()
+        return self._x.copy()
+
+    def measure(self) -> np.ndarray:
+        """The true 6-state (this plant has no measurement noise)."""
+        return self._x.copy()
+
+
+__all__ = ["Plant", "DualTrackPlant", "NominalPlant", "INTERNAL_NAMES"]

@@ -1,0 +1,161 @@
+"""Symbolic right-hand side of the dual-track plant and its compiled integrator.
+
+Internal state ``z`` (10): the body ``[X, Y, phi, v_x, v_y, omega]`` of eq. (1), the
+actuator positions ``[delta_a, D_a]`` and the lagged ground-force accelerations
+``[a_x, a_y]`` that drive the load transfer. Input ``u = [D, delta]`` (commands), process
+noise ``w = [w_ax, w_ay, w_omega]`` [m/s², m/s², rad/s²], step ``h`` [s]. Equations
+(docs/plant.md gives them with their sources):
+
+* actuators: δ̇_a = sat_{±r}((sat(δ) − δ_a)/τ_δ), Ḋ_a = (sat(D) − D_a)/τ_D;
+* loads, wheel i ∈ {fl, fr, rl, rr} at (x_i, y_i), y > 0 left:
+  F_z,i = F_z0,i ∓ m a_x h/(2L) ∓ χ_axle m a_y h / t;
+* slip angles α_i = δ_i − atan(v_y,i / v_x,i) with the wheel-centre velocities;
+* lateral force (Pacejka): F_y0 = D sin(C atan(Bα − E(Bα − atan Bα))), D = μ(F_z) F_z,
+  μ(F_z) = μ (1 + p_Dy2 dfz), B = K_y(F_z)/(C D),
+  K_y(F_z) ∝ sin(2 atan(F_z/(p_Ky2 F_z0))) with K_y(F_z0) = K_y0, dfz = F_z/F_z0 − 1;
+* longitudinal: demanded drive/brake/rolling force clipped to ±η μ(F_z) F_z, lateral
+  force scaled by the friction ellipse √(1 − (F_x/(μ F_z))²) (combined slip);
+* body: Newton–Euler of the planar body with aerodynamic drag ½ρ c_D A v_x|v_x|.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import casadi as ca
+
+from ..codegen import compiled
+from .plant_params import PlantParams, TireParams
+
+NZ = 10
+NW = 3
+INTERNAL_NAMES = (
+    "X", "Y", "phi", "vx", "vy", "omega", "delta_act", "D_act", "ax_ground", "ay_ground")
+V_SIGN = 0.5  # m/s: width of the tanh sign of v_x for brakes and rolling resistance
+
+
+def lateral_force(tire: TireParams, Fz0: float, alpha, Fz):
+    """Pure-slip Pacejka lateral force F_y0 [N] and peak friction μ(F_z) [-].
+
+    Parameters
+    ----------
+    tire : TireParams
+        Magic-formula coefficients of the axle.
+    Fz0 : float
+        Reference (static) load of the tire [N].
+    alpha, Fz : casadi SX or float
+        Slip angle [rad] and vertical load [N].
+    """
+    dfz = Fz / Fz0 - 1.0
+    mu = tire.mu * (1.0 + tire.mu_load_sens * dfz)
+    # sin(2 atan(r)) = 2r / (1 + r²): Pacejka's degressive K_y(F_z) without trigonometry
+    r0 = 1.0 / tire.ky_peak_load
+    r = Fz / (tire.ky_peak_load * Fz0)
+    Ky = tire.cornering_stiffness * (1.0 + r0**2) / r0 * r / (1.0 + r**2)
+    Dy = mu * Fz
+    B = Ky / (tire.C * Dy)
+    Ba = B * alpha
+    Fy0 = Dy * ca.sin(tire.C * ca.atan(Ba - tire.E * (Ba - ca.atan(Ba))))
+    return Fy0, mu
+
+
+def drive_brake_force(p: PlantParams, vx, D):
+    """Total drive force on the rear axle and total brake force magnitude [N] at D_a."""
+    d_pos = ca.fmax(D, 0.0)
+    d_neg = ca.fmax(-D, 0.0)
+    f_trac = ca.fmax(p.drive_force_max - p.drive_force_slope * vx, 0.0)
+    drive = ca.fmin(d_pos * f_trac, p.drive_power_max / ca.fmax(vx, p.v_min_guard))
+    brake = p.brake_gain * d_neg + (p.brake_force_max - p.brake_gain) * d_neg**2
+    return drive, brake
+
+
+def plant_rhs(p: PlantParams, z, u, w):
+    """Time derivative of the internal plant state ``z`` (CasADi SX expression)."""
+    _, _, phi, vx, vy, om, delta, D, ax_g, ay_g = (z[i] for i in range(NZ))
+    L, h, t2 = p.wheelbase_m, p.h_cg, p.track / 2.0
+    Fz0f, Fz0r = p.static_loads
+    sgn = ca.tanh(vx / V_SIGN)
+
+    dz_long = p.m * ax_g * h / (2.0 * L)
+    dz_lat_f = p.m * ay_g * h * p.roll_share_front / p.track
+    dz_lat_r = p.m * ay_g * h * (1.0 - p.roll_share_front) / p.track
+    drive, brake = drive_brake_force(p, vx, D)
+    fx_front = -0.5 * brake * p.brake_front_share * sgn
+    fx_rear = 0.5 * drive - 0.5 * brake * (1.0 - p.brake_front_share) * sgn
+
+    cd, sd = ca.cos(delta), ca.sin(delta)
+    # (x_i, y_i, steer, cos, sin, static load, ΔF_z, tire, demanded F_x): fl, fr, rl, rr
+    wheels = (
+        (p.lf, t2, delta, cd, sd, Fz0f, -dz_long - dz_lat_f, p.front, fx_front),
+        (p.lf, -t2, delta, cd, sd, Fz0f, -dz_long + dz_lat_f, p.front, fx_front),
+        (-p.lr, t2, 0.0, 1.0, 0.0, Fz0r, dz_long - dz_lat_r, p.rear, fx_rear),
+        (-p.lr, -t2, 0.0, 1.0, 0.0, Fz0r, dz_long + dz_lat_r, p.rear, fx_rear),
+    )
+    Fx_b = Fy_b = Mz = 0.0
+    for xi, yi, steer, cs, sn, Fz0, dFz, tire, fx_dem in wheels:
+        Fz = ca.fmax(Fz0 + dFz, 0.05 * Fz0)
+        vxw = ca.fmax(vx - om * yi, p.v_min_guard)
+        alpha = steer - ca.atan((vy + om * xi) / vxw)
+        Fy0, mu = lateral_force(tire, Fz0, alpha, Fz)
+        f_max = mu * Fz
+        fx_cap = p.long_usage_max * f_max
+        Fx = ca.fmin(ca.fmax(fx_dem - p.f_roll * Fz * sgn, -fx_cap), fx_cap)
+        Fy = Fy0 * ca.sqrt(1.0 - (Fx / f_max) ** 2)
+        fxb = Fx * cs - Fy * sn
+        fyb = Fx * sn + Fy * cs
+        Fx_b, Fy_b = Fx_b + fxb, Fy_b + fyb
+        Mz = Mz + xi * fyb - yi * fxb
+
+    f_aero = p.drag_coefficient * vx * ca.fabs(vx)
+    d_cmd = ca.fmin(ca.fmax(u[0], -1.0), 1.0)
+    s_cmd = ca.fmin(ca.fmax(u[1], -p.steer_max), p.steer_max)
+    s_rate = ca.fmin(ca.fmax((s_cmd - delta) / p.tau_steer, -p.steer_rate_max), p.steer_rate_max)
+    return ca.vertcat(
+        vx * ca.cos(phi) - vy * ca.sin(phi),
+        vx * ca.sin(phi) + vy * ca.cos(phi),
+        om,
+        (Fx_b - f_aero) / p.m + vy * om + w[0],
+        Fy_b / p.m - vx * om + w[1],
+        Mz / p.Iz + w[2],
+        s_rate,
+        (d_cmd - D) / p.tau_drive,
+        (Fx_b / p.m - ax_g) / p.load_tau,
+        (Fy_b / p.m - ay_g) / p.load_tau,
+    )
+
+
+@lru_cache(maxsize=64)
+def rk4_step(p: PlantParams) -> ca.Function:
+    """One classical RK4 step ``(z, u, w, h) -> z⁺`` of :func:`plant_rhs`, compiled to C.
+
+    Falls back to CasADi's interpreted SX function (warned once) without a C compiler;
+    the shared library is cached on disk by :func:`platoonmpc.codegen.compiled`.
+    """
+    z = ca.SX.sym("z", NZ)
+    u = ca.SX.sym("u", 2)
+    w = ca.SX.sym("w", NW)
+    h = ca.SX.sym("h")
+    k1 = plant_rhs(p, z, u, w)
+    k2 = plant_rhs(p, z + h / 2 * k1, u, w)
+    k3 = plant_rhs(p, z + h / 2 * k2, u, w)
+    k4 = plant_rhs(p, z + h * k3, u, w)
+    zn = z + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return compiled(ca.Function("plant_rk4", [z, u, w, h], [zn], ["z", "u", "w", "h"], ["z_next"]))
+
+
+@lru_cache(maxsize=64)
+def plant_integrator(p: PlantParams, n_sub: int) -> ca.Function:
+    """``F(z, u, w, h) -> z⁺``: ``n_sub`` RK4 steps of size ``h`` [s], ``u`` and ``w`` held.
+
+    ``mapaccum`` chains the (compiled) RK4 step ``n_sub`` times inside one CasADi
+    function, so a whole control period costs one call from Python.
+    """
+    step = rk4_step(p)
+    if n_sub == 1:
+        return step
+    chain = step.mapaccum("plant_chain", n_sub)
+    # SX symbols inline an interpreted step (faster VM); MX keeps a compiled one external
+    sym = ca.SX.sym if step.class_name() == "SXFunction" else ca.MX.sym
+    z, u, w, h = sym("z", NZ), sym("u", 2), sym("w", NW), sym("h")
+    zs = chain(z, ca.repmat(u, 1, n_sub), ca.repmat(w, 1, n_sub), ca.repmat(h, 1, n_sub))
+    return ca.Function("plant_period", [z, u, w, h], [zs[:, -1]])
