@@ -1,0 +1,12 @@
+"""GP residual model of the GP-augmented predictor (paper eqs. 3–8).
+
+* :mod:`~platoonmpc.gp.sparse` — :class:`SparseGP`: sparse GP (FITC/DTC, SE-ARD kernel,
+  inducing points) with mean, variance, analytic mean Jacobian, CasADi mean expression,
+  save/load.
+* :mod:`~platoonmpc.gp.files` — the ``.npz`` file envelope and the GP error types.
+"""
+
+from .files import GPDataError, GPModelError
+from .sparse import INPUT_NAMES, OUTPUT_NAMES, SparseGP
+
+__all__ = ["SparseGP", "GPModelError", "GPDataError", "INPUT_NAMES", "OUTPUT_NAMES"]

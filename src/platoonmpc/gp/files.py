@@ -1,0 +1,111 @@
+"""Shared file plumbing of the GP package: errors, atomic ``.npz`` writes, header checks.
+
+Both file kinds of :mod:`platoonmpc.gp` (residual datasets and trained models) are NumPy
+``.npz`` archives holding named arrays plus one array ``header``: a JSON string with at
+least ``format`` (the file kind) and ``version`` (an integer). Writes go to a temporary
+file in the destination directory followed by :func:`os.replace`, so a reader never sees
+a half-written file.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import PlatoonMPCError
+
+
+class GPModelError(PlatoonMPCError, ValueError):
+    """A GP model file is missing, corrupt, of another version, or mismatched."""
+
+
+class GPDataError(PlatoonMPCError, ValueError):
+    """A residual dataset is missing, corrupt, or has inconsistent arrays."""
+
+
+def software_versions() -> dict[str, str]:
+    """Versions of the libraries that shape a dataset or a model (for metadata)."""
+    import casadi
+    import scipy
+    import sklearn
+
+    from .. import __version__
+
+    return {
+        "platoonmpc": __version__,
+        "numpy": np.__version__,
+        "scipy": scipy.__version__,
+        "casadi": casadi.__version__,
+        "scikit-learn": sklearn.__version__,
+    }
+
+
+def write_npz_atomic(path: str | Path, header: dict[str, Any], arrays: dict[str, np.ndarray]) -> Path:
+    """Write ``arrays`` and the JSON ``header`` to ``path`` (compressed ``.npz``), atomically."""
+    path = Path(path)
+    if path.suffix != ".npz":
+        path = path.with_suffix(path.suffix + ".npz") if path.suffix else path.with_suffix(".npz")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            np.savez_compressed(fh, header=np.array(json.dumps(header, sort_keys=True)), **arrays)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def read_npz(
+    path: str | Path, fmt: str, version: int, required: dict[str, int], error: type[Exception]
+) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """Read an archive written by :func:`write_npz_atomic` and check its envelope.
+
+    Parameters
+    ----------
+    path : path-like
+        The ``.npz`` file.
+    fmt, version : str, int
+        Expected ``header["format"]`` and ``header["version"]``.
+    required : dict
+        Array name -> number of dimensions; each must be present, numeric and finite.
+    error : exception class
+        Raised (with the file name and the problem) on any failure.
+    """
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as npz:
+            data = {k: npz[k] for k in npz.files}
+    except FileNotFoundError:
+        raise error(f"{path}: file not found") from None
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as err:
+        raise error(f"{path}: not a readable .npz archive ({err})") from None
+    if "header" not in data:
+        raise error(f"{path}: no 'header' entry; not a platoonmpc {fmt} file")
+    try:
+        header = json.loads(str(data.pop("header")))
+    except json.JSONDecodeError as err:
+        raise error(f"{path}: header is not valid JSON ({err.msg})") from None
+    if not isinstance(header, dict) or header.get("format") != fmt:
+        got = header.get("format") if isinstance(header, dict) else type(header).__name__
+        raise error(f"{path}: header format is {got!r}, expected {fmt!r}")
+    if header.get("version") != version:
+        raise error(f"{path}: {fmt} version {header.get('version')!r} is not supported "
+                    f"(this platoonmpc reads version {version})")
+    for name, ndim in required.items():
+        if name not in data:
+            raise error(f"{path}: array '{name}' is missing")
+        arr = data[name]
+        if arr.ndim != ndim or not np.issubdtype(arr.dtype, np.number):
+            raise error(f"{path}: array '{name}' must be a {ndim}-D numeric array, "
+                        f"got shape {arr.shape} dtype {arr.dtype}")
+        if not np.all(np.isfinite(arr)):
+            raise error(f"{path}: array '{name}' contains NaN or infinite values")
+    return header, data
