@@ -145,6 +145,14 @@ def test_noise_is_seeded():
     assert np.abs(ya - xa).max() > 1e-2
 
 
+def test_measuring_does_not_change_the_true_trajectory():
+    xa, _ = noisy_run(3)
+    plant = DualTrackPlant(noise=NOISE, seed=3)
+    plant.reset([0, 0, 0, 20.0, 0, 0])
+    xb = np.array([plant.step([0.05, 0.01], 0.1) for _ in range(20)])
+    np.testing.assert_array_equal(xa, xb)
+
+
 def test_noise_free_plant_measures_the_truth(plant):
     plant.reset([1, 2, 0.1, 20, 0, 0])
     plant.step([0.1, 0.0], 0.1)

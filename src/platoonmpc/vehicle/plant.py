@@ -81,7 +81,8 @@ class DualTrackPlant:
     noise : PlantNoise
         Process/measurement noise standard deviations (default: none).
     seed : int, numpy.random.Generator or None
-        Source of the noise; the same seed gives the same trajectory.
+        Source of the noise; the same seed gives the same trajectory (process noise
+        and measurement noise use independent streams spawned from it).
     max_step : float
         Largest internal RK4 step [s], in (0, 5e-3]; each ``step(u, dt)`` uses
         ``ceil(dt / max_step)`` equal sub-steps inside one compiled CasADi call.
@@ -102,7 +103,8 @@ class DualTrackPlant:
         self.params = params if params is not None else PlantParams()
         self.noise = noise if noise is not None else PlantNoise()
         self.max_step = float(max_step)
-        self._rng = np.random.default_rng(seed)
+        # separate streams: the true trajectory does not depend on how often one measures
+        self._rng_w, self._rng_y = np.random.default_rng(seed).spawn(2)
         self._w_std = np.asarray(self.noise.process_std, dtype=float)
         self._y_std = np.asarray(self.noise.measurement_std, dtype=float)
         self._w = np.zeros(NW)
@@ -133,7 +135,7 @@ class DualTrackPlant:
         dt = check_dt(dt)
         n = sub_steps(dt, self.max_step)
         if self._w_std.any():
-            self._w = self._w_std * self._rng.standard_normal(NW)
+            self._w = self._w_std * self._rng_w.standard_normal(NW)
         z = plant_integrator(self.params, n)(self._z, u, self._w, dt / n)
         self._z = np.asarray(z).ravel()
         return self._z[:NX].copy()
@@ -142,7 +144,7 @@ class DualTrackPlant:
         """The 6-state with seeded Gaussian measurement noise (``noise.measurement_std``)."""
         y = self._z[:NX].copy()
         if self._y_std.any():
-            y += self._y_std * self._rng.standard_normal(NX)
+            y += self._y_std * self._rng_y.standard_normal(NX)
         return y
 
 
