@@ -81,6 +81,26 @@ def test_plant_saturates_at_friction_while_nominal_does_not(plant, nominal):
     assert a_n.max() > 1.5 * G  # the linear tire model does not know the limit
 
 
+def test_load_transfer_costs_peak_lateral_grip():
+    # degressive μ(F_z): Σ μ(F_z) F_z drops as the outer wheels take more load
+    dt, peaks = 0.02, []
+    for h in (0.0, 0.55, 0.9):
+        car = DualTrackPlant(PlantParams(h_cg=h))
+        peaks.append(inertial_acceleration(drive(car, 20.0, 0.15, 4.0, dt=dt, D=0.05), dt).max())
+    assert peaks[0] > peaks[1] > peaks[2]
+    assert peaks[0] - peaks[2] > 0.2
+
+
+def test_actuators_follow_first_order_lags():
+    pp = PlantParams()
+    car = DualTrackPlant(pp)
+    car.reset([0, 0, 0, 20.0, 0, 0])
+    car.step([0.2, 0.02], 0.1)  # rates 0.2 rad/s, 1.3 /s: below the steering rate limit
+    z = car.internal_state
+    assert z[6] == pytest.approx(0.02 * (1 - np.exp(-0.1 / pp.tau_steer)), rel=1e-6)
+    assert z[7] == pytest.approx(0.2 * (1 - np.exp(-0.1 / pp.tau_drive)), rel=1e-6)
+
+
 def test_coast_down_matches_independent_longitudinal_ode():
     pp = PlantParams()
     plant = DualTrackPlant(pp)

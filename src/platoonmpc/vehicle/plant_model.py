@@ -47,7 +47,8 @@ def lateral_force(tire: TireParams, Fz0: float, alpha, Fz):
         Slip angle [rad] and vertical load [N].
     """
     dfz = Fz / Fz0 - 1.0
-    mu = tire.mu * (1.0 + tire.mu_load_sens * dfz)
+    # floor: an extreme load must not drive the degressive friction to zero
+    mu = tire.mu * ca.fmax(1.0 + tire.mu_load_sens * dfz, 0.2)
     # sin(2 atan(r)) = 2r / (1 + r²): Pacejka's degressive K_y(F_z) without trigonometry
     r0 = 1.0 / tire.ky_peak_load
     r = Fz / (tire.ky_peak_load * Fz0)
