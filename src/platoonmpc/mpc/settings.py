@@ -1,0 +1,98 @@
+"""Typed, validated configuration of the SQP-MPCC controller (Sections III-A, III-B).
+
+Defaults live in ``platoonmpc/configs/mpcc.json``; :func:`default_config` loads them.
+Weights are those of the stage cost ``ℓ_t = ‖e‖²_Qe + ‖u‖²_R + ‖Δu‖²_S +
+q_S (s − s_ref)² + ‖r‖²_Qr`` (paper, Section III-A).
+"""
+
+from __future__ import annotations
+
+from importlib import resources
+from typing import Annotated
+
+from pydantic import Field
+
+from ..config import Frozen, build, load
+
+Pos = Annotated[float, Field(gt=0)]
+NonNeg = Annotated[float, Field(ge=0)]
+Triple = tuple[NonNeg, NonNeg, NonNeg]
+
+
+class Weights(Frozen):
+    """Stage-cost weights (units make each term dimensionless per second of cost)."""
+
+    q_c: NonNeg = Field(description="contouring error weight [1/m²]")
+    q_l: NonNeg = Field(description="lag error weight [1/m²]")
+    q_s: NonNeg = Field(description="cooperative progress weight q_S [1/m²]")
+    q_omega: NonNeg = Field(description="yaw-rate regularisation [s²/rad²]")
+    q_phi: NonNeg = Field(description="heading-error regularisation [1/rad²]")
+    R: Triple = Field(description="input weights on (D, δ, v_θ)")
+    S: tuple[Pos, Pos, Pos] = Field(description="increment weights on (ΔD, Δδ, Δv_θ), > 0")
+    terminal_factor: Annotated[float, Field(ge=1, le=1e4)] = Field(
+        description="amplification of the tracking weights at the last stage")
+
+
+class Limits(Frozen):
+    """Boxes (III-B.1), friction (III-B.4) and safety parameters (III-B.2/3)."""
+
+    v_x: tuple[float, float] = Field(description="state box on v_x [m/s]")
+    v_theta_max: Annotated[float, Field(gt=0, le=100)] = Field(description="v̄_θ [m/s]")
+    dv_theta_max: Pos = Field(description="|Δv_θ| per step [m/s]")
+    mu: Annotated[float, Field(gt=0, le=2)] = Field(description="friction coefficient")
+    friction_facets: Annotated[int, Field(ge=8, le=64)] = Field(
+        description="facets of the inscribed friction polygon")
+    body_margin_m: NonNeg = Field(description="lane slab tightening for the car body [m]")
+    d_safe_m: NonNeg = Field(description="rear-end safety gap d_safe (centre to centre) [m]")
+    beta: NonNeg = Field(description="β = Φ⁻¹(p_coll) of the rear-end chance constraint")
+
+
+class SoftPenalty(Frozen):
+    """Exact-penalty slack weights (scaled units): ρ1 σ + ½ ρ2 σ²."""
+
+    lane: tuple[Pos, Pos]
+    friction: tuple[Pos, Pos]
+    rear: tuple[Pos, Pos]
+
+
+class Scaling(Frozen):
+    """Diagonal scalings T_x, T_u, T_Δu of the QP variables (Section III-A)."""
+
+    T_x: tuple[Pos, Pos, Pos, Pos, Pos, Pos, Pos]
+    T_u: tuple[Pos, Pos, Pos]
+    T_du: tuple[Pos, Pos, Pos]
+
+
+class QpSettings(Frozen):
+    """Choice and tolerances of the QP back-end."""
+
+    backend: str = "hpipm"
+    tol: Annotated[float, Field(gt=0, le=1e-2)] = 1e-6
+    max_iter: Annotated[int, Field(ge=5, le=1000)] = 50
+
+
+class MpccConfig(Frozen):
+    """Everything the SQP-MPCC controller of one car needs besides the car and road."""
+
+    Ts: Annotated[float, Field(gt=0, le=1)] = Field(description="sampling time T_s [s]")
+    N: Annotated[int, Field(ge=2, le=200)] = Field(description="prediction horizon N_p")
+    n_sub: Annotated[int, Field(ge=1, le=20)] = Field(description="RK4 sub-steps per T_s")
+    sqp_passes: Annotated[int, Field(ge=1, le=20)] = Field(description="QPs per control step")
+    weights: Weights
+    limits: Limits
+    soft: SoftPenalty
+    scaling: Scaling
+    qp: QpSettings
+    brake_D: Annotated[float, Field(ge=-1, le=0)] = Field(
+        description="D of the safe braking command when the fallback plan is exhausted")
+
+
+def default_config(**changes) -> MpccConfig:
+    """The bundled defaults (``configs/mpcc.json``), optionally with nested changes."""
+    path = resources.files("platoonmpc") / "configs" / "mpcc.json"
+    cfg = load(MpccConfig, str(path))
+    return cfg.replace(**changes) if changes else cfg
+
+
+__all__ = ["MpccConfig", "Weights", "Limits", "SoftPenalty", "Scaling", "QpSettings",
+           "default_config", "build"]

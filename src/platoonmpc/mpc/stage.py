@@ -1,0 +1,182 @@
+"""One compiled, mapped CasADi call giving every stage's QP data (Section III-A/B).
+
+For stage ``t`` the OCP state is ``ξ_t = [x_t; u_{t−1}]`` (7 + 3) and the stage input is
+``Δu_t`` (3), with ``u_t = u_{t−1} + Δu_t``; so the decision vector per stage stacks
+``x_t, u_{t−1}, Δu_t`` (the paper's ``χ_t`` with the rate bounds as plain input boxes),
+and the initial ``ξ_0 = [x_meas; u_applied]`` is fully fixed. The QP is in *step form*
+``δξ = ξ − ξ̄`` around the SQP trajectory and in scaled coordinates ``δξ = T_ξ ζ``,
+``δΔu = T_Δu ω``.
+
+Per stage, from the linearisation point and the path parameters, the function returns
+
+* dynamics ``A_t, B_t, b_t`` (eq. after (8): ``x⁺ ≈ A x + B u + c``; in step form ``b_t`` is
+  the defect ``g(x̄_t, ū_t) − x̄_{t+1}``);
+* cost blocks of eq. (12): contouring/lag ``G_t^T Q_e G_t`` and ``2 G_t^T Q_e ē_t`` with
+  the errors linearised around ``x̄_t``, heading error ``e_φ = ψ − Φ(s)`` likewise,
+  progress ``q_S (s − s_ref)²``, yaw rate, input weight R on ``u_{t−1}``;
+* general rows ``C_t ξ + D_t Δu`` in ``[lg, ug]``: the lane slab (III-B.2), the
+  friction polygon (III-B.4) and the rear-end bound (III-B.3).
+
+The path near ``s̄_t`` is a local circular arc through the road's frame at ``s̄_t``
+(position, heading, curvature): value and first derivatives of ``e_c, e_l, e_φ`` match
+the road's exactly there (∂e_c/∂s = −κ e_l, ∂e_l/∂s = −1 + κ e_c), which is all the
+first-order linearisation uses.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+from ..codegen import compiled
+from ..qp.ocp import OcpDims
+from ..vehicle.params import G, VehicleParams
+from .model import NU, NX, Residual, augmented_step_expr, longitudinal_accel_expr
+from .settings import MpccConfig
+
+NXI = NX + NU  # OCP state ξ = [x; u_prev]
+# parameter rows of one stage column
+P_XI, P_W, P_XN = slice(0, 10), slice(10, 13), slice(13, 20)
+P_S0, P_R0, P_PHI0, P_KAP, P_PL, P_PR = 20, slice(21, 23), 23, 24, slice(25, 27), slice(27, 29)
+P_SREF, P_MARGIN, P_SMAX, P_WF = 29, 30, 31, 32
+NP = 33
+
+
+def path_errors(p, s, s0, r0, phi0, kappa):
+    """MPCC errors ``(e_c, e_l, e_φ)`` of position ``p`` at progress ``s`` on the local arc.
+
+    The arc has heading ``Φ(s) = Φ0 + κ (s − s0)`` and passes through ``r0`` at ``s0``
+    (second-order position model), so ``e_c = n(s)·(p − r(s))``, ``e_l = t(s)·(p − r(s))``.
+    """
+    ds = s - s0
+    t0 = ca.vertcat(ca.cos(phi0), ca.sin(phi0))
+    n0 = ca.vertcat(-ca.sin(phi0), ca.cos(phi0))
+    phi = phi0 + kappa * ds
+    t = ca.vertcat(ca.cos(phi), ca.sin(phi))
+    n = ca.vertcat(-ca.sin(phi), ca.cos(phi))
+    r = r0 + t0 * ds + 0.5 * kappa * n0 * ds**2
+    d = p - r
+    return ca.dot(n, d), ca.dot(t, d), phi
+
+
+def n_rows(cfg: MpccConfig) -> int:
+    """General rows per stage: 1 lane slab + friction facets + 1 rear-end."""
+    return 2 + cfg.limits.friction_facets
+
+
+def _rowmajor(M):
+    return ca.reshape(ca.densify(M).T, -1, 1)
+
+
+class StageData:
+    """Compiled map over the N+1 stages producing scaled step-form QP data.
+
+    Parameters
+    ----------
+    params : VehicleParams
+    cfg : MpccConfig
+    residual : callable, optional
+        GP residual-mean builder ``residual(z) -> 3×1 SX`` (eq. 3); None = nominal.
+
+    Attributes
+    ----------
+    fn : casadi.Function
+        ``fn(P) -> out`` with ``P`` of shape (NP, N+1) and ``out`` (n_out, N+1).
+    layout : dict[str, tuple[slice, tuple]]
+        Output rows and the row-major shape of each block.
+    dims : OcpDims
+        OCP structure with the structural sparsity of the blocks.
+    """
+
+    def __init__(self, params: VehicleParams, cfg: MpccConfig, residual: Residual | None = None):
+        w, lim = cfg.weights, cfg.limits
+        P = ca.SX.sym("P", NP)
+        xi, dw, xn = P[P_XI], P[P_W], P[P_XN]
+        x, up = xi[:NX], xi[NX:]
+        wf = P[P_WF]
+        Tx = ca.DM(list(cfg.scaling.T_x) + list(cfg.scaling.T_u))
+        Tw = ca.DM(cfg.scaling.T_du)
+        Txi, Tdu = ca.diag(Tx), ca.diag(Tw)
+        # symbolic step variables for the Jacobians (evaluated at zero step)
+        dxi, ddw = ca.SX.sym("dxi", NXI), ca.SX.sym("ddw", NU)
+        xs, us = x + dxi[:NX], up + dxi[NX:] + dw + ddw
+
+        def at0(e):
+            return ca.substitute(e, ca.vertcat(dxi, ddw), ca.DM.zeros(NXI + NU))
+
+        # dynamics, step form: δx⁺ = A δx + B δu + (g(x̄, ū) − x̄⁺), u = u_prev + Δu
+        g = augmented_step_expr(params, xs, us, cfg.Ts, cfg.n_sub, residual)
+        Jx, Ju = ca.jacobian(g, dxi[:NX]), ca.jacobian(g, ddw)
+        A_hat = ca.vertcat(ca.horzcat(Jx, Ju), ca.horzcat(ca.SX.zeros(NU, NX), ca.SX.eye(NU)))
+        B_hat = ca.vertcat(Ju, ca.SX.eye(NU))
+        b_hat = ca.vertcat(g - xn, ca.SX.zeros(NU))
+        A_s = ca.diag(1 / Tx) @ at0(A_hat) @ Txi
+        B_s = ca.diag(1 / Tx) @ at0(B_hat) @ Tdu
+        b_s = at0(b_hat) / Tx
+        # cost, eq. (12), Hessian convention ½ δᵀ H δ + hᵀ δ
+        e_c, e_l, phi = path_errors(xs[:2], xs[6], P[P_S0], P[P_R0], P[P_PHI0], P[P_KAP])
+        e = ca.vertcat(e_c, e_l, xs[2] - phi)
+        G_e = at0(ca.jacobian(e, dxi))
+        e_bar = at0(e)
+        Qe = ca.diag(ca.vertcat(w.q_c, w.q_l, w.q_phi)) * wf
+        H = 2 * G_e.T @ Qe @ G_e
+        h = 2 * G_e.T @ Qe @ e_bar
+        sel = np.zeros((NXI, NXI))
+        sel[5, 5], sel[6, 6] = w.q_omega, w.q_s
+        sel = ca.DM(sel) * wf
+        sel[NX:, NX:] = ca.diag(ca.DM(w.R))
+        H = H + 2 * sel
+        track = ca.vertcat(x[:5], x[5], x[6] - P[P_SREF], up)
+        h = h + 2 * sel @ track
+        Q_s, q_s = Txi @ H @ Txi, Tx * h
+        # constraints in (δξ, δΔu)
+        rows, lo, hi = [], [], []
+        pl, pr = P[P_PL], P[P_PR]
+        a = (pl - pr) / ca.norm_2(pl - pr)
+        m = P[P_MARGIN] + lim.body_margin_m
+        lb, ub = ca.dot(a, pr) + m, ca.dot(a, pl) - m
+        mid = 0.5 * (lb + ub)
+        pa = ca.dot(a, x[:2])
+        rows.append(ca.dot(a, xs[:2]))
+        lo.append(ca.fmin(lb, mid) - pa)
+        hi.append(ca.fmax(ub, mid) - pa)
+        ax = longitudinal_accel_expr(params, xs[3], us[0])
+        ay = P[P_KAP] * xs[3] ** 2
+        nf = lim.friction_facets
+        a_lim = lim.mu * G * np.cos(np.pi / nf)
+        for j in range(nf):
+            th = 2 * np.pi * j / nf
+            hj = np.cos(th) * ax + np.sin(th) * ay
+            rows.append(hj)
+            lo.append(-ca.inf)
+            hi.append(a_lim - at0(hj))
+        rows.append(xs[6])
+        lo.append(-ca.inf)
+        hi.append(P[P_SMAX] - x[6])
+        gexp = ca.vertcat(*rows)
+        C_s = at0(ca.jacobian(gexp, dxi)) @ Txi
+        D_s = at0(ca.jacobian(gexp, ddw)) @ Tdu
+        outs = {"A": A_s, "B": B_s, "b": b_s, "Q": Q_s, "q": q_s, "C": C_s, "D": D_s,
+                "lg": ca.vertcat(*lo), "ug": ca.vertcat(*hi), "err": e_bar}
+        self.layout, flat, off = {}, [], 0
+        for key, M in outs.items():
+            v = _rowmajor(M)
+            shape = (M.size1(), M.size2()) if M.size2() > 1 else (M.size1(),)
+            self.layout[key] = (slice(off, off + v.size1()), shape)
+            off += v.size1()
+            flat.append(v)
+        self.n_out = off
+        stage = ca.Function("mpcc_stage", [P], [ca.vertcat(*flat)])
+        self.fn = compiled(stage.map(cfg.N + 1))
+        ng = n_rows(cfg)
+        pat = {k: np.asarray(ca.DM(outs[k].sparsity(), 1)) > 0 for k in ("A", "B", "Q", "C", "D")}
+        pat["Q"] = pat["Q"] | np.eye(NXI, dtype=bool)
+        pat["R"] = np.eye(NU, dtype=bool)
+        pat["S"] = np.zeros((NU, NXI), dtype=bool)
+        self.dims = OcpDims(N=cfg.N, nx=NXI, nu=NU, ng=ng, soft=np.ones(ng, dtype=bool), pattern=pat)
+
+    def evaluate(self, P: np.ndarray) -> dict[str, np.ndarray]:
+        """Evaluate all stages; returns blocks shaped (N+1, *block_shape) (views)."""
+        out = np.asarray(self.fn(P))
+        n = out.shape[1]
+        return {k: out[sl].T.reshape((n,) + shape) for k, (sl, shape) in self.layout.items()}

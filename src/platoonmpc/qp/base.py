@@ -1,0 +1,52 @@
+"""The narrow QP interface: :class:`OcpQp` in, :class:`QpSolution` out.
+
+A back-end is built once for an :class:`~platoonmpc.qp.ocp.OcpDims` (so it may analyse
+the structure and allocate), then :meth:`QpSolver.solve` is called every control step.
+The controller never looks past this interface; back-ends are chosen by name from the
+configuration through :func:`make_solver`.
+"""
+
+from __future__ import annotations
+
+import abc
+
+from ..errors import UnknownNameError
+from .ocp import OcpDims, OcpQp, QpSolution
+
+
+class QpSolver(abc.ABC):
+    """Abstract OCP-QP back-end.
+
+    Parameters
+    ----------
+    dims : OcpDims
+        Structure of every QP this instance will solve.
+    tol : float
+        Primal/dual/complementarity tolerance of the back-end.
+    max_iter : int
+        Iteration limit.
+    """
+
+    name: str = "abstract"
+
+    def __init__(self, dims: OcpDims, tol: float = 1e-6, max_iter: int = 50):
+        self.dims = dims
+        self.tol = float(tol)
+        self.max_iter = int(max_iter)
+
+    @abc.abstractmethod
+    def solve(self, qp: OcpQp) -> QpSolution:
+        """Solve one QP; never raises on numerical trouble (status says so)."""
+
+
+def make_solver(name: str, dims: OcpDims, **options) -> QpSolver:
+    """Instantiate the back-end called ``name`` (``"hpipm"``, ``"clarabel"``)."""
+    from .clarabel_backend import ClarabelSolver
+    from .hpipm import HpipmSolver
+
+    registry = {"hpipm": HpipmSolver, "clarabel": ClarabelSolver}
+    try:
+        cls = registry[name]
+    except KeyError:
+        raise UnknownNameError(f"unknown QP back-end {name!r}; choose from {sorted(registry)}") from None
+    return cls(dims, **options)
