@@ -1,0 +1,89 @@
+"""``platoonmpc roads`` and ``platoonmpc road info|show``: inspect road geometry."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import tempfile
+from pathlib import Path
+
+from ..road import bundled_roads, load_road
+
+
+def register(subparsers) -> None:
+    """Add the ``roads`` and ``road`` commands to the top-level sub-parsers."""
+    p = subparsers.add_parser("roads", help="list the bundled roads")
+    p.set_defaults(func=_cmd_roads)
+
+    p = subparsers.add_parser("road", help="inspect a road (bundled name or CSV path)")
+    sub = p.add_subparsers(dest="road_command", metavar="ACTION", parser_class=type(p))
+    sub.required = True
+    info = sub.add_parser("info", help="print length, radii, lanes, merge area")
+    info.add_argument("name", metavar="NAME", help="bundled road name or path to a .csv")
+    info.add_argument("--json", action="store_true", help="print JSON")
+    info.set_defaults(func=_cmd_info)
+    show = sub.add_parser("show", help="draw the road to a PNG file")
+    show.add_argument("name", metavar="NAME", help="bundled road name or path to a .csv")
+    show.add_argument("--out", required=True, type=_png_path, metavar="FILE.png")
+    show.set_defaults(func=_cmd_show)
+
+
+def _png_path(text: str) -> Path:
+    path = Path(text)
+    if path.suffix.lower() != ".png":
+        raise argparse.ArgumentTypeError(f"output must be a .png file (got {text!r})")
+    return path
+
+
+def _cmd_roads(args) -> int:
+    for name in bundled_roads():
+        road = load_road(name)
+        kind = "closed" if road.centerline.closed else "open"
+        print(f"{name:<12} {road.length:9.1f} m  {road.lanes} lanes  {kind}")
+    return 0
+
+
+def _cmd_info(args) -> int:
+    info = load_road(args.name).info()
+    if args.json:
+        print(json.dumps(info, indent=2))
+        return 0
+    radius = info["min_radius_m"]
+    print(f"road            {info['name']}  ({info['description']})")
+    print(f"length          {info['length_m']:.1f} m ({'closed' if info['closed'] else 'open'})")
+    print(f"lanes           {info['lanes']} x {info['lane_width_m']} m")
+    print(f"min radius      {'straight' if radius is None else f'{radius:.1f} m'}")
+    print(f"heading change  {info['heading_change_deg']:.1f} deg")
+    for c in info["curves"]:
+        print(f"curve           s = {c['s_start_m']:.0f}-{c['s_end_m']:.0f} m, "
+              f"R = {c['min_radius_m']:.0f}-{c['max_radius_m']:.0f} m, "
+              f"{c['heading_change_deg']:.1f} deg")
+    if info["merge"]:
+        m = info["merge"]
+        print(f"merge           {m['side']} side, s = {m['s_start_m']:.0f}-{m['s_end_m']:.0f} m")
+    return 0
+
+
+def _cmd_show(args) -> int:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    from ..road.plot import plot_road
+
+    road = load_road(args.name)
+    fig = Figure(figsize=(8, 8), dpi=120)
+    FigureCanvasAgg(fig)
+    plot_road(road, fig.add_subplot(1, 1, 1))
+    out = args.out
+    fd, tmp = tempfile.mkstemp(suffix=".png", prefix=f".{out.stem}-",
+                               dir=out.parent if str(out.parent) else ".")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fig.savefig(fh, format="png")
+        os.replace(tmp, out)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    print(f"wrote {out}")
+    return 0

@@ -1,0 +1,396 @@
+"""Arc-length parameterised planar path with a corridor: the geometry of MPCC.
+
+:class:`Centerline` is the path ``r(s)`` that the contouring controller tracks (paper
+Section III-A: contouring error ``e_c``, lag error ``e_l``, path heading ``Φ(s)``,
+curvature ``κ(s)`` used in eq. (13) and in the friction-circle constraint) together with
+the corridor whose border points ``p_L``, ``p_R`` feed the lane-keeping slab constraints
+of Section III-B 2).
+
+Conventions: ``s`` [m] is the arc length from the first waypoint; the normal ``n`` is the
+*left* normal (``t`` rotated by +90°), so ``e_c > 0`` left of the path and ``κ > 0`` in a
+left turn; ``e_l > 0`` ahead of ``r(s)``. On an open path ``s`` is clamped to
+``[0, L]``; on a closed one it wraps, and the heading keeps counting turns so that it is
+continuous in ``s`` across laps.
+
+Every method is vectorised: ``s`` of any shape gives outputs of shape ``s.shape`` (scalars)
+or ``s.shape + (2,)`` (points and vectors). Evaluation indexes the uniform knots directly
+and runs Horner's scheme on the stored spline coefficients, so one controller step
+(21 stages) costs a few tens of microseconds.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, NamedTuple, Union
+
+import numpy as np
+from numpy.typing import ArrayLike
+from scipy.spatial import cKDTree
+
+from .arclength import fit_arclength
+
+Width = Union[float, Callable[[np.ndarray], np.ndarray]]
+"""A corridor half-width [m]: a constant or a vectorised function of ``s`` [m]."""
+
+
+class PathFrame(NamedTuple):
+    """Everything a controller stage needs about the path at progress ``s``.
+
+    Attributes
+    ----------
+    s : ndarray
+        Progress [m] at which the frame is evaluated (clamped to [0, L] if open).
+    xy, tangent, normal : ndarray, shape (..., 2)
+        Path point r(s) [m], unit tangent t(s), unit left normal n(s).
+    heading : ndarray
+        Path heading Φ(s) [rad], continuous (unwrapped) in s.
+    kappa : ndarray
+        Signed curvature κ(s) [1/m], left turn positive.
+    p_left, p_right : ndarray, shape (..., 2)
+        Corridor border points p_L, p_R [m] of Section III-B 2).
+    """
+
+    s: np.ndarray
+    xy: np.ndarray
+    tangent: np.ndarray
+    normal: np.ndarray
+    heading: np.ndarray
+    kappa: np.ndarray
+    p_left: np.ndarray
+    p_right: np.ndarray
+
+
+class Frenet(NamedTuple):
+    """Frenet coordinates of a point: progress ``s`` [m], contouring ``e_c`` [m, left
+    positive] and lag ``e_l`` [m, ahead positive; ≈ 0 except beyond an open end]."""
+
+    s: np.ndarray
+    e_c: np.ndarray
+    e_l: np.ndarray
+
+
+class Centerline:
+    """C² planar path r(s), parameterised by arc length, with a corridor.
+
+    Parameters
+    ----------
+    waypoints : array_like, shape (k, 2)
+        Path points [m], k ≥ 4, no two consecutive points equal. A closed path must not
+        repeat its first point at the end.
+    closed : bool
+        Whether the path returns from the last waypoint to the first.
+    left_width, right_width : float or callable
+        Corridor extent [m] left and right of the path, constant or a vectorised
+        function of s [m].
+    spacing : float
+        Knot spacing [m] of the arc-length spline (refined automatically until
+        ``| |dp/ds| − 1 | < 1e-5``).
+
+    Notes
+    -----
+    The waypoints are interpolated by a cubic spline on the chord-length parameter
+    (*not-a-knot* ends, or periodic when closed), which is then re-parameterised by arc
+    length; see :mod:`platoonmpc.road.arclength`.
+    """
+
+    def __init__(
+        self,
+        waypoints: ArrayLike,
+        *,
+        closed: bool = False,
+        left_width: Width = 0.0,
+        right_width: Width = 0.0,
+        spacing: float = 1.0,
+    ) -> None:
+        xy = np.array(waypoints, dtype=float)
+        if xy.ndim != 2 or xy.shape[1] != 2 or len(xy) < 4:
+            raise ValueError(f"waypoints must have shape (k >= 4, 2), got {xy.shape}")
+        if np.any(np.linalg.norm(np.diff(xy, axis=0), axis=1) == 0.0):
+            raise ValueError("consecutive waypoints must be distinct")
+        xy.setflags(write=False)
+        self._waypoints = xy
+        self._fit = fit_arclength(xy, closed=closed, spacing=spacing)
+        self._tree = cKDTree(self._fit.knot_xy)
+        self._wl, self._wr = left_width, right_width
+
+    def with_corridor(self, left_width: Width, right_width: Width) -> "Centerline":
+        """The same path with another corridor [m] (shares the fitted spline)."""
+        new = object.__new__(Centerline)
+        new.__dict__.update(self.__dict__)
+        new._wl, new._wr = left_width, right_width
+        return new
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def length(self) -> float:
+        """Arc length L [m]."""
+        return self._fit.length
+
+    @property
+    def closed(self) -> bool:
+        """Whether the path is closed (s wraps modulo L)."""
+        return self._fit.closed
+
+    @property
+    def waypoints(self) -> np.ndarray:
+        """Input waypoints (k, 2) [m], read-only."""
+        return self._waypoints
+
+    @property
+    def waypoint_s(self) -> np.ndarray:
+        """Arc length [m] of each input waypoint along the path."""
+        return self._fit.waypoint_s.copy()
+
+    @property
+    def speed_error(self) -> float:
+        """Measured ``max | |dp/ds| − 1 |`` of the arc-length fit."""
+        return self._fit.speed_error
+
+    @property
+    def knots(self) -> np.ndarray:
+        """Uniform spline knots [m] (a convenient dense sampling of s)."""
+        return self._fit.breaks.copy()
+
+    def __repr__(self) -> str:
+        kind = "closed" if self.closed else "open"
+        return f"Centerline({kind}, length={self.length:.1f} m, knots={self._fit.m + 1})"
+
+    # ------------------------------------------------------------------ evaluation
+    def _rows(self, s: ArrayLike):
+        """Table rows (9, n) at ``s``, the reduced flat s, the lap count, the s shape."""
+        s = np.asarray(s, dtype=float)
+        red, lap = self._fit.reduce(s.reshape(-1))
+        return self._fit.eval(red), red, lap, s.shape
+
+    def position(self, s: ArrayLike) -> np.ndarray:
+        """Path point r(s) [m], shape ``s.shape + (2,)``."""
+        out, _, _, shape = self._rows(s)
+        return out[0:2].T.reshape(shape + (2,))
+
+    def tangent(self, s: ArrayLike) -> np.ndarray:
+        """Unit tangent t(s), shape ``s.shape + (2,)``."""
+        out, _, _, shape = self._rows(s)
+        return (out[3:5] / np.hypot(out[3], out[4])).T.reshape(shape + (2,))
+
+    def normal(self, s: ArrayLike) -> np.ndarray:
+        """Unit left normal n(s) (t rotated by +90°), shape ``s.shape + (2,)``."""
+        return self.tangent(s) @ _ROT90
+
+    def heading(self, s: ArrayLike) -> np.ndarray:
+        """Path heading Φ(s) [rad], continuous in s (also across laps if closed)."""
+        out, _, lap, shape = self._rows(s)
+        head = out[2] if lap is None else out[2] + lap * self._fit.turn
+        return head.reshape(shape)
+
+    def curvature(self, s: ArrayLike) -> np.ndarray:
+        """Signed curvature κ(s) = dΦ/ds [1/m], left turn positive."""
+        out, _, _, shape = self._rows(s)
+        return _kappa(out).reshape(shape)
+
+    def widths(self, s: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+        """Corridor extents (left, right) [m] at s, each of shape ``s.shape``."""
+        s = np.asarray(s, dtype=float)
+        red = self._fit.reduce(s.reshape(-1))[0]
+        return self._width(self._wl, red).reshape(s.shape), \
+            self._width(self._wr, red).reshape(s.shape)
+
+    @staticmethod
+    def _width(w: Width, s: np.ndarray) -> np.ndarray:
+        return np.broadcast_to(w(s) if callable(w) else np.float64(w), s.shape).copy()
+
+    def borders(self, s: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+        """Corridor border points ``(p_L, p_R)`` [m] at s (Section III-B 2)."""
+        f = self.frame(s)
+        return f.p_left, f.p_right
+
+    def frame(self, s: ArrayLike) -> PathFrame:
+        """All path quantities at progress s in one evaluation (see :class:`PathFrame`)."""
+        out, red, lap, shape = self._rows(s)
+        sp = np.hypot(out[3], out[4])
+        t = out[3:5] / sp
+        n = _ROT90.T @ t
+        kappa = (out[3] * out[7] - out[4] * out[6]) / (sp * sp * sp)
+        if lap is None:
+            s_eval, heading = red, out[2]
+        else:
+            s_eval, heading = red + lap * self._fit.length, out[2] + lap * self._fit.turn
+        wl, wr = self._wl, self._wr
+        wl = wl(red) if callable(wl) else wl
+        wr = wr(red) if callable(wr) else wr
+        p = out[0:2]
+        v = shape + (2,)
+        return PathFrame(
+            s_eval.reshape(shape), p.T.reshape(v), t.T.reshape(v), n.T.reshape(v),
+            heading.reshape(shape), kappa.reshape(shape),
+            (p + wl * n).T.reshape(v), (p - wr * n).T.reshape(v),
+        )
+
+    # ------------------------------------------------------------------ MPCC errors
+    def _errors_flat(self, xy: ArrayLike, s: ArrayLike):
+        out, _, _, shape = self._rows(s)
+        pts = np.broadcast_to(np.asarray(xy, dtype=float), shape + (2,)).reshape(-1, 2).T
+        sp = np.hypot(out[3], out[4])
+        t = out[3:5] / sp
+        dx, dy = pts[0] - out[0], pts[1] - out[1]
+        e_c = t[0] * dy - t[1] * dx
+        e_l = t[0] * dx + t[1] * dy
+        return e_c, e_l, t, _kappa(out), shape
+
+    def errors(self, xy: ArrayLike, s: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+        """MPCC contouring and lag errors of point(s) ``xy`` at progress ``s``.
+
+        ``e_c = n(s)·(p − r(s))`` (left positive), ``e_l = t(s)·(p − r(s))`` (ahead
+        positive), in m; ``s`` need not be the projection of ``xy`` (Section III-A).
+
+        Parameters
+        ----------
+        xy : array_like, shape ``s.shape + (2,)`` (or broadcastable)
+            Planar positions [m].
+        s : array_like
+            Progress values [m].
+
+        Returns
+        -------
+        e_c, e_l : ndarray, shape ``s.shape``
+        """
+        e_c, e_l, _, _, shape = self._errors_flat(xy, s)
+        return e_c.reshape(shape), e_l.reshape(shape)
+
+    def error_jacobian(self, xy: ArrayLike, s: ArrayLike) -> np.ndarray:
+        """Closed-form Jacobian of ``(e_c, e_l)`` w.r.t. ``(X, Y, s)``.
+
+        ``∂e_c/∂p = n``, ``∂e_l/∂p = t``, ``∂e_c/∂s = −κ e_l``, ``∂e_l/∂s = −1 + κ e_c``
+        — the linearisation ``G_t`` of the MPCC error map in Section III-A.
+
+        Returns
+        -------
+        ndarray, shape ``s.shape + (2, 3)``
+            Rows ``(e_c, e_l)``, columns ``(X, Y, s)`` (dimensionless).
+        """
+        e_c, e_l, t, kappa, shape = self._errors_flat(xy, s)
+        jac = np.empty((len(e_c), 2, 3))
+        jac[:, 0, 0], jac[:, 0, 1] = -t[1], t[0]
+        jac[:, 1, :2] = t.T
+        jac[:, 0, 2] = -kappa * e_l
+        jac[:, 1, 2] = kappa * e_c - 1.0
+        return jac.reshape(shape + (2, 3))
+
+    # ------------------------------------------------------------------ projection
+    def project(
+        self, xy: ArrayLike, s_guess: ArrayLike | None = None, *, max_iter: int = 12,
+        tol: float = 1e-4, max_step: float = 10.0,
+    ) -> Frenet:
+        """Orthogonal projection of point(s) onto the path.
+
+        Newton iterations on ``t(s)·(p − r(s)) = 0`` (i.e. on the squared distance, with
+        the second-order term kept positive and steps clamped to ``max_step``), started
+        from ``s_guess`` or, without a guess or if the warm start fails to converge, from
+        the nearest knot (a k-d tree over a ~1 m table: global search).
+
+        Parameters
+        ----------
+        xy : array_like, shape (..., 2)
+            Planar points [m].
+        s_guess : array_like, shape (...), optional
+            Warm start [m], e.g. the previous projection of the same vehicle.
+        max_iter : int
+            Newton iterations per start.
+        tol : float
+            Newton step [m] below which the iteration stops; the final step is applied
+            to first order, leaving an error of order κ·tol² (≪ 1e-9 m by default).
+        max_step : float
+            Largest Newton step [m]; keep it well below the smallest radius.
+
+        Returns
+        -------
+        Frenet
+            ``s`` clamped to [0, L] (open; beyond an end ``e_l`` carries the remaining
+            offset) or wrapped into [0, L) (closed), with ``e_c``, ``e_l`` at that s.
+        """
+        pts = np.asarray(xy, dtype=float)
+        shape = pts.shape[:-1]
+        pts = pts.reshape(-1, 2).T
+        if s_guess is None:
+            s0 = self._global_guess(pts)
+        else:
+            s0 = np.broadcast_to(np.asarray(s_guess, dtype=float), shape).reshape(-1)
+        s, e_c, e_l, ok = self._newton(pts, s0, max_iter, tol, max_step)
+        if s_guess is not None and not ok.all():
+            bad = ~ok
+            s[bad], e_c[bad], e_l[bad], _ = self._newton(
+                pts[:, bad], self._global_guess(pts[:, bad]), max_iter, tol, max_step)
+        if self._fit.closed:
+            s = s % self._fit.length
+            s[s >= self._fit.length] = 0.0   # -1e-17 % L rounds to L
+        return Frenet(s.reshape(shape), e_c.reshape(shape), e_l.reshape(shape))
+
+    def _global_guess(self, pts: np.ndarray) -> np.ndarray:
+        _, idx = self._tree.query(pts.T)
+        return idx * self._fit.h
+
+    def _newton(self, pts, s, max_iter, tol, max_step):
+        """Newton on the squared distance from points (2, n) [m], starting at s [m].
+
+        Stops once every step is below ``tol``; that last step is applied with a
+        first-order update of the errors (the closed-form Jacobian), which leaves an
+        error of order κ·tol² in s. Returns s, e_c, e_l and the converged mask.
+        """
+        fit = self._fit
+        for _ in range(max_iter):
+            red = fit.reduce(s)[0]
+            out = fit.eval(red)
+            dx, dy = pts[0] - out[0], pts[1] - out[1]
+            g = out[3] * dx + out[4] * dy
+            sp2 = out[3] * out[3] + out[4] * out[4]
+            # Keep the curvature term from making the Hessian vanish (1 − κ e_c → 0).
+            hess = np.maximum(sp2 - out[6] * dx - out[7] * dy, 0.2 * sp2)
+            step = np.minimum(np.maximum(g / hess, -max_step), max_step)
+            s = red + step
+            if not fit.closed:
+                s = np.minimum(np.maximum(s, 0.0), fit.length)
+            moved = s - red
+            ok = np.abs(moved) < tol
+            if ok.all():
+                break
+        sp = np.sqrt(sp2)
+        e_c = (out[3] * dy - out[4] * dx) / sp
+        e_l = g / sp
+        kappa = (out[3] * out[7] - out[4] * out[6]) / (sp2 * sp)
+        return s, e_c - kappa * e_l * moved, e_l + (kappa * e_c - 1.0) * moved, ok
+
+
+def _kappa(out: np.ndarray) -> np.ndarray:
+    """Signed curvature [1/m] from table rows (9, n)."""
+    return (out[3] * out[7] - out[4] * out[6]) / np.hypot(out[3], out[4]) ** 3
+
+
+_ROT90 = np.array([[0.0, 1.0], [-1.0, 0.0]])  # row vector t @ _ROT90 = t rotated by +90°
+
+
+def offset_path(base: Centerline, offset: Callable[[np.ndarray], np.ndarray],
+                          sigma: np.ndarray, **kwargs) -> tuple[Centerline, np.ndarray]:
+    """Path ``c(σ) + d(σ) n(σ)`` offset from ``base``, as its own arc-length path.
+
+    Parameters
+    ----------
+    base : Centerline
+        Reference path (e.g. the carriageway centre line).
+    offset : callable
+        Lateral offset d(σ) [m], left positive, vectorised.
+    sigma : ndarray
+        Base progress values [m] sampled to build the new path's waypoints.
+    **kwargs
+        Passed to :class:`Centerline` (``closed``, corridor widths).
+
+    Returns
+    -------
+    path : Centerline
+    s_at_sigma : ndarray
+        The new path's arc length [m] at each sample ``sigma``.
+    """
+    f = base.frame(sigma)
+    pts = f.xy + offset(sigma)[:, None] * f.normal
+    path = Centerline(pts, **kwargs)
+    return path, path.waypoint_s
+
+
+__all__ = ["Centerline", "Frenet", "PathFrame", "Width", "offset_path"]

@@ -1,0 +1,65 @@
+"""Frenet projection: round trips on curves, near the ends, warm starts."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from platoonmpc.road import load_road
+
+GRA = load_road("gra_a90").centerline
+CIRCLE = load_road("circle").centerline
+
+
+@settings(max_examples=200, deadline=None)
+@given(s=st.floats(0.0, GRA.length), d=st.floats(-20.0, 20.0), warm=st.booleans(),
+       miss=st.floats(-5.0, 5.0))
+def test_round_trip_on_gra(s, d, warm, miss):
+    p = GRA.position(s) + d * GRA.normal(s)
+    guess = np.clip(s + miss, 0.0, GRA.length) if warm else None
+    f = GRA.project(p, guess)
+    assert f.s == pytest.approx(s, abs=1e-6)
+    assert f.e_c == pytest.approx(d, abs=1e-6)
+    assert f.e_l == pytest.approx(0.0, abs=1e-6)
+
+
+@settings(max_examples=100, deadline=None)
+@given(s=st.floats(0.0, CIRCLE.length, exclude_max=True), d=st.floats(-50.0, 50.0))
+def test_round_trip_on_circle_wraps(s, d):
+    p = CIRCLE.position(s) + d * CIRCLE.normal(s)
+    f = CIRCLE.project(p, s + 3.0)
+    ds = (f.s - s + CIRCLE.length / 2) % CIRCLE.length - CIRCLE.length / 2
+    assert 0.0 <= f.s < CIRCLE.length
+    assert ds == pytest.approx(0.0, abs=1e-6)
+    assert f.e_c == pytest.approx(d, abs=1e-6)
+
+
+def test_beyond_open_ends_clamps_and_lag_carries_offset():
+    L = GRA.length
+    start = GRA.position(0.0) - 7.0 * GRA.tangent(0.0) + 1.5 * GRA.normal(0.0)
+    end = GRA.position(L) + 4.0 * GRA.tangent(L) - 2.0 * GRA.normal(L)
+    f = GRA.project(np.array([start, end]))
+    assert np.allclose(f.s, [0.0, L])
+    assert np.allclose(f.e_l, [-7.0, 4.0], atol=1e-9)
+    assert np.allclose(f.e_c, [1.5, -2.0], atol=1e-9)
+
+
+def test_vectorised_warm_start_and_bad_guess_fallback():
+    s = np.linspace(10.0, 2290.0, 20)
+    d = np.linspace(-5.0, 5.0, 20)
+    p = GRA.position(s) + d[:, None] * GRA.normal(s)
+    for guess in (None, s - 2.0, s + 400.0):      # cold, warm, badly wrong guess
+        f = GRA.project(p, guess)
+        assert f.s.shape == (20,)
+        assert np.allclose(f.s, s, atol=1e-6) and np.allclose(f.e_c, d, atol=1e-6)
+
+
+def test_projection_is_orthogonal_distance_minimum():
+    rng = np.random.default_rng(1)
+    p = GRA.position(rng.uniform(0, GRA.length, 30)) + rng.uniform(-30, 30, (30, 2))
+    f = GRA.project(p)
+    dist = np.hypot(f.e_c, f.e_l)
+    grid = GRA.position(np.linspace(0, GRA.length, 46001))
+    brute = np.min(np.linalg.norm(p[:, None, :] - grid[None], axis=2), axis=1)
+    assert np.all(dist <= brute + 1e-9)
+    assert np.allclose(dist, brute, atol=1e-3)
