@@ -16,7 +16,7 @@ import sys
 from . import __version__
 from .errors import PlatoonMPCError
 
-COMMAND_MODULES = ("road",)
+COMMAND_MODULES = ("road", "run")
 
 
 class _Parser(argparse.ArgumentParser):

@@ -1,0 +1,1 @@
+"""Scenarios, closed-loop runner, metrics and run outputs."""
