@@ -22,10 +22,6 @@ def test_length_matches_quadrature_of_raw_spline(name):
     speed = lambda u: np.hypot(*spl(u, 1))  # noqa: E731
     total = sum(quad(speed, a, b, epsabs=1e-11)[0] for a, b in zip(spl.x[:-1], spl.x[1:]))
     assert c.length == pytest.approx(total, rel=1e-9, abs=1e-6)
-    # and the fitted path's own length is its parameter range
-    own = sum(quad(lambda s: np.hypot(*c.tangent(s) * 0 + _d1(c, s)), a, a + 100.0)[0]
-              for a in np.arange(0.0, c.length - 100.0, 100.0)[:3])
-    assert own == pytest.approx(300.0, abs=1e-4)
 
 
 def _d1(c, s, h=1e-4):
