@@ -76,8 +76,8 @@ def _cmd_show(args) -> int:
     FigureCanvasAgg(fig)
     plot_road(road, fig.add_subplot(1, 1, 1))
     out = args.out
-    fd, tmp = tempfile.mkstemp(suffix=".png", prefix=f".{out.stem}-",
-                               dir=out.parent if str(out.parent) else ".")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(suffix=".png", prefix=f".{out.stem}-", dir=out.parent)
     try:
         with os.fdopen(fd, "wb") as fh:
             fig.savefig(fh, format="png")

@@ -366,31 +366,4 @@ def _kappa(out: np.ndarray) -> np.ndarray:
 _ROT90 = np.array([[0.0, 1.0], [-1.0, 0.0]])  # row vector t @ _ROT90 = t rotated by +90°
 
 
-def offset_path(base: Centerline, offset: Callable[[np.ndarray], np.ndarray],
-                          sigma: np.ndarray, **kwargs) -> tuple[Centerline, np.ndarray]:
-    """Path ``c(σ) + d(σ) n(σ)`` offset from ``base``, as its own arc-length path.
-
-    Parameters
-    ----------
-    base : Centerline
-        Reference path (e.g. the carriageway centre line).
-    offset : callable
-        Lateral offset d(σ) [m], left positive, vectorised.
-    sigma : ndarray
-        Base progress values [m] sampled to build the new path's waypoints.
-    **kwargs
-        Passed to :class:`Centerline` (``closed``, corridor widths).
-
-    Returns
-    -------
-    path : Centerline
-    s_at_sigma : ndarray
-        The new path's arc length [m] at each sample ``sigma``.
-    """
-    f = base.frame(sigma)
-    pts = f.xy + offset(sigma)[:, None] * f.normal
-    path = Centerline(pts, **kwargs)
-    return path, path.waypoint_s
-
-
-__all__ = ["Centerline", "Frenet", "PathFrame", "Width", "offset_path"]
+__all__ = ["Centerline", "Frenet", "PathFrame", "Width"]

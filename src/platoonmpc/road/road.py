@@ -12,12 +12,12 @@ lane change of Section IV-A 2) replaces the tracked reference by
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
 from ..errors import ConfigError
-from .centerline import Centerline, offset_path
+from .centerline import Centerline
 
 STRAIGHT_CURVATURE = 1.0 / 3000.0
 """|κ| [1/m] below which a stretch counts as straight in :meth:`Road.info` (R > 3 km)."""
@@ -52,6 +52,33 @@ def smoothstep5(x: np.ndarray) -> np.ndarray:
     """
     x = np.clip(x, 0.0, 1.0)
     return x * x * x * (10.0 + x * (-15.0 + 6.0 * x))
+
+
+def offset_path(base: Centerline, offset: Callable[[np.ndarray], np.ndarray],
+                sigma: np.ndarray, **kwargs) -> tuple[Centerline, np.ndarray]:
+    """Path ``c(σ) + d(σ) n(σ)`` offset from ``base``, as its own arc-length path.
+
+    Parameters
+    ----------
+    base : Centerline
+        Reference path (e.g. the carriageway centre line).
+    offset : callable
+        Lateral offset d(σ) [m], left positive, vectorised.
+    sigma : ndarray
+        Base progress values [m] sampled to build the new path's waypoints.
+    **kwargs
+        Passed to :class:`Centerline` (``closed``, corridor widths).
+
+    Returns
+    -------
+    path : Centerline
+    s_at_sigma : ndarray
+        The new path's arc length [m] at each sample ``sigma``.
+    """
+    f = base.frame(sigma)
+    pts = f.xy + offset(sigma)[:, None] * f.normal
+    path = Centerline(pts, **kwargs)
+    return path, path.waypoint_s
 
 
 class _LaneChangeCorridor:
