@@ -43,6 +43,8 @@ def plot_road(road: Road, ax, *, step: float = 1.0) -> None:
                 label=f"merge area {m.s_start:g}-{m.s_end:g} m")
     d = tick_step(c.length)
     ticks = np.arange(0.0, c.length + 1e-9, d)
+    if c.closed:                      # the last tick would sit on top of "0 m"
+        ticks = ticks[ticks < c.length - 0.5 * d]
     tf = c.frame(ticks)
     reach = 0.5 * road.lanes * w
     for sv, p, n in zip(ticks, tf.xy, tf.normal):

@@ -215,8 +215,9 @@ class Road:
         Returns
         -------
         Centerline
-            Open path, equal to ``lane_reference(lane_from)`` (same point for the same s)
-            before ``s_start``, then the transition, then the target lane's centre (its s
+            Open path, equal to ``lane_reference(lane_from)`` (same point for the same s,
+            to 1e-7 m, and 1e-5 m in the last 10 m where the spline fit already feels the
+            manoeuvre) before ``s_start``, then the transition, then the target lane's centre (its s
             then differs from ``lane_reference(lane_to)``'s by a constant). Its corridor
             is the source lane before, both lanes during, and the target lane after the
             manoeuvre.
