@@ -16,7 +16,7 @@ import sys
 from . import __version__
 from .errors import PlatoonMPCError
 
-COMMAND_MODULES = ("road", "run")
+COMMAND_MODULES = ("road", "run", "gp")
 
 
 class _Parser(argparse.ArgumentParser):

@@ -38,7 +38,8 @@ def small():
 @pytest.fixture(scope="module")
 def fitted():
     Z, Y = _data(400, 1)
-    return SparseGP(n_inducing=30, random_state=3).fit(Z, Y, metadata={"nominal": {"Ts": 0.1}})
+    gp = SparseGP(n_inducing=30, n_hyper=200, random_state=3)
+    return gp.fit(Z, Y, metadata={"nominal": {"Ts": 0.1}})
 
 
 def _sklearn_exact(gp, Z, Y, j):

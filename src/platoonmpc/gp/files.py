@@ -56,6 +56,9 @@ def write_npz_atomic(path: str | Path, header: dict[str, Any], arrays: dict[str,
     try:
         with os.fdopen(fd, "wb") as fh:
             np.savez_compressed(fh, header=np.array(json.dumps(header, sort_keys=True)), **arrays)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)      # mkstemp's 0600 would hide shipped files
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

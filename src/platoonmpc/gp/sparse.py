@@ -46,6 +46,11 @@ INPUT_NAMES = ("vx", "vy", "omega", "D", "delta")
 OUTPUT_NAMES = ("d_vx", "d_vy", "d_omega")
 FORMAT = "platoonmpc-sparse-gp"
 VERSION = 1
+# Shortest standardised length-scale: M ≤ 100 inducing points in 5-D are ~1.5 standard
+# deviations apart, so a shorter length-scale fitted on the exact subset (it appears when
+# the subset interpolates the actuator-lag part of the residual, which z does not see)
+# could not be represented by the sparse posterior and only makes it overconfident.
+_ELL_MIN = 0.3
 _JITTERS = (1e-10, 1e-8, 1e-6, 1e-4)  # relative to σ²_f, tried in turn for chol(K_uu)
 
 
@@ -151,7 +156,7 @@ class SparseGP:
         from sklearn.gaussian_process import GaussianProcessRegressor
         from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
 
-        kernel = (ConstantKernel(1.0, (1e-3, 1e3)) * RBF(np.ones(NZ), (1e-2, 1e3))
+        kernel = (ConstantKernel(1.0, (1e-3, 1e3)) * RBF(np.ones(NZ), (_ELL_MIN, 1e3))
                   + WhiteKernel(1e-2, (1e-8, 1.0)))
         gpr = GaussianProcessRegressor(kernel, n_restarts_optimizer=self.n_restarts,
                                        random_state=self.random_state)

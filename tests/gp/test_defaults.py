@@ -1,0 +1,40 @@
+"""The shipped GP: small, loadable, and reproduced by its recorded recipe."""
+
+import numpy as np
+import pytest
+
+from platoonmpc.gp.data import nominal_fingerprint
+from platoonmpc.gp.defaults import (RECIPE_EXCITATION, RECIPE_SEED, RECIPE_TRAIN, build_default,
+                                    default_model_path, default_nominal, load_default)
+from platoonmpc.gp.files import GPModelError
+from platoonmpc.vehicle import PAPER_CAR, NominalModel
+
+
+def test_shipped_model_is_small_and_records_its_recipe():
+    path = default_model_path()
+    assert path.stat().st_size < 200_000
+    gp = load_default(default_nominal())
+    assert len(gp.inducing_) <= 100
+    meta = gp.metadata_
+    assert meta["nominal"] == nominal_fingerprint(default_nominal())
+    assert meta["train_config"] == RECIPE_TRAIN.model_dump()
+    assert meta["dataset"]["seed"] == RECIPE_SEED
+    assert meta["dataset"]["excitation"] == RECIPE_EXCITATION.model_dump(mode="json")
+
+
+def test_shipped_model_refuses_another_nominal_model():
+    with pytest.raises(GPModelError, match="Ts"):
+        load_default(NominalModel(PAPER_CAR, Ts=0.05))
+
+
+def test_recipe_reproduces_the_shipped_model():
+    shipped = load_default()
+    rebuilt = build_default()
+    for name in ("z_mean_", "z_scale_", "inducing_", "signal_var_", "lengthscales_", "noise_var_"):
+        np.testing.assert_allclose(getattr(rebuilt, name), getattr(shipped, name), rtol=1e-6,
+                                   err_msg=name)
+    rng = np.random.default_rng(0)
+    z = np.c_[rng.uniform(5, 35, 200), rng.normal(0, 0.5, 200), rng.normal(0, 0.3, 200),
+              rng.uniform(-1, 1, 200), rng.normal(0, 0.05, 200)]
+    for a, b in zip(rebuilt.predict(z, return_jacobian=True), shipped.predict(z, return_jacobian=True)):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-8 * np.abs(b).max())
