@@ -38,3 +38,21 @@ def test_recipe_reproduces_the_shipped_model():
               rng.uniform(-1, 1, 200), rng.normal(0, 0.05, 200)]
     for a, b in zip(rebuilt.predict(z, return_jacobian=True), shipped.predict(z, return_jacobian=True)):
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-8 * np.abs(b).max())
+
+
+def test_mean_expression_gives_eqs_6_7_in_the_linearised_predictor():
+    import casadi as ca
+
+    from platoonmpc.gp.data import B_D
+
+    gp, nom = load_default(), default_nominal()
+    x, u = ca.SX.sym("x", 6), ca.SX.sym("u", 2)
+    xn = nom.f_disc(x, u) + ca.DM(B_D) @ gp.mean_expr(ca.vertcat(x[3:6], u))   # eq. (5)
+    f = ca.Function("g", [x, u], [ca.jacobian(xn, x), ca.jacobian(xn, u)])
+    x0, u0 = np.array([3.0, -1.0, 0.4, 22.0, 0.3, 0.1]), np.array([0.2, 0.02])
+    Ax, Au = (np.asarray(m) for m in f(x0, u0))
+    _, A, B = (np.asarray(m) for m in nom.f_disc_jac(x0, u0))
+    J = gp.predict(np.r_[x0[3:6], u0], return_jacobian=True)[2][0]
+    np.testing.assert_allclose(Ax, A + B_D @ J @ np.vstack([B_D.T, np.zeros((2, 6))]), atol=1e-10)
+    np.testing.assert_allclose(Au, B + B_D @ J @ np.vstack([np.zeros((3, 2)), np.eye(2)]),
+                               atol=1e-10)

@@ -215,10 +215,9 @@ class SparseGP:
         Zs = (Z - self.z_mean_) / self.z_scale_
         diff = Zs[:, None, :] - self.inducing_[None, :, :]                  # (n, M, 5)
         scaled = diff[None] / self.lengthscales_[:, None, None, :]          # (3, n, M, 5)
-        K = self.signal_var_[:, None, None] * np.exp(-0.5 * np.einsum("jnmd,jnmd->jnm",
-                                                                      scaled, scaled))
+        K = self.signal_var_[:, None, None] * np.exp(-0.5 * (scaled * scaled).sum(axis=-1))
         mean_s = np.einsum("jnm,jm->jn", K, self.alpha_)
-        var_s = self.signal_var_[:, None] - np.einsum("jnm,jmk,jnk->jn", K, self.w_, K)
+        var_s = self.signal_var_[:, None] - np.einsum("jnm,jnm->jn", K @ self.w_, K)
         var_s = np.maximum(var_s, 0.0)
         if include_noise:
             var_s = var_s + self.noise_var_[:, None]
