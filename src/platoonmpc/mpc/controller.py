@@ -145,6 +145,9 @@ class MpccController:
     def _inject(self, state6: np.ndarray, reference) -> tuple[float, float, float]:
         fr = reference.project(np.asarray(state6[:2])[None, :], s_guess=np.array([self.xbar[0, 6]]))
         s0 = float(fr.s[0])
+        if reference.closed:  # projection wraps into [0, L); the plan's progress does not
+            L, guess = reference.length, float(self.xbar[0, 6])
+            s0 = guess + (s0 - guess + L / 2) % L - L / 2
         x0 = np.empty(NX)
         x0[:6], x0[6] = state6, s0
         phi = float(reference.heading(np.array([s0]))[0])
