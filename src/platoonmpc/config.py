@@ -27,14 +27,15 @@ class Frozen(BaseModel):
     def replace(self: T, **changes: Any) -> T:
         """Return a validated copy with ``changes`` applied (nested dicts merge)."""
         data = self.model_dump()
-        _deep_merge(data, changes)
+        deep_merge(data, changes)
         return build(type(self), data)
 
 
-def _deep_merge(base: dict, changes: dict) -> None:
+def deep_merge(base: dict, changes: dict) -> None:
+    """Merge ``changes`` into ``base`` in place; nested dicts merge key by key."""
     for key, value in changes.items():
         if isinstance(value, dict) and isinstance(base.get(key), dict):
-            _deep_merge(base[key], value)
+            deep_merge(base[key], value)
         else:
             base[key] = value
 

@@ -15,7 +15,7 @@ from typing import Annotated, Literal
 import numpy as np
 from pydantic import Field
 
-from ..config import Frozen, build
+from ..config import Frozen, build, deep_merge
 from ..errors import ConfigError, UnknownNameError
 from ..mpc.settings import MpccConfig, default_config
 
@@ -80,13 +80,5 @@ def load_run_config(path: str | Path) -> RunConfig:
     if not isinstance(run, dict) or "scenario" not in run:
         raise ConfigError(f"{path}: expected a 'scenario' entry")
     base = default_config().model_dump()
-    _merge(base, run.get("controller", {}))
+    deep_merge(base, run.get("controller", {}))
     return build(RunConfig, {"scenario": run["scenario"], "controller": base})
-
-
-def _merge(base: dict, changes: dict) -> None:
-    for key, value in changes.items():
-        if isinstance(value, dict) and isinstance(base.get(key), dict):
-            _merge(base[key], value)
-        else:
-            base[key] = value
