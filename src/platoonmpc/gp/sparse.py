@@ -247,6 +247,25 @@ class SparseGP:
             rows.append(self.y_mean_[j] + self.y_scale_[j] * ca.dot(k, ca.DM(self.alpha_[j])))
         return ca.vertcat(*rows)
 
+    def var_expr(self, z):
+        """Latent posterior variance diag Σ_d^GP(z) (3×1) as a CasADi expression of ``z``.
+
+        σ²_j(z) = y²_scale,j (σ²_f,j − k_u,j(z)ᵀ W_j k_u,j(z)), clipped at 0, for FITC and
+        DTC alike (the matrix W of the module notes); the noise-free variance that enters
+        the covariance recursion (8), equal to ``predict(z)[1]``.
+        """
+        self._check_fitted()
+        zs = (z - ca.DM(self.z_mean_)) / ca.DM(self.z_scale_)
+        U = ca.DM(self.inducing_)
+        rows = []
+        for j in range(ND):
+            d = (ca.repmat(zs.T, U.shape[0], 1) - U) / ca.repmat(ca.DM(self.lengthscales_[j]).T,
+                                                                   U.shape[0], 1)
+            k = self.signal_var_[j] * ca.exp(-0.5 * ca.sum2(d * d))
+            quad = ca.dot(k, ca.mtimes(ca.DM(self.w_[j]), k))
+            rows.append(self.y_scale_[j] ** 2 * ca.fmax(self.signal_var_[j] - quad, 0.0))
+        return ca.vertcat(*rows)
+
     def mean_function(self) -> ca.Function:
         """Compiled CasADi ``Function`` z (5) -> (mu (3), J (3×5)) of the posterior mean."""
         z = ca.SX.sym("z", NZ)
