@@ -8,7 +8,7 @@ q_S (s − s_ref)² + ‖r‖²_Qr`` (paper, Section III-A).
 from __future__ import annotations
 
 from importlib import resources
-from typing import Annotated
+from typing import Annotated, Literal
 
 from pydantic import Field
 
@@ -71,6 +71,31 @@ class QpSettings(Frozen):
     max_iter: Annotated[int, Field(ge=5, le=1000)] = 50
 
 
+class GpSettings(Frozen):
+    """GP residual model in the controller (eqs. 3–8, 13; see :mod:`platoonmpc.mpc.gp_layer`).
+
+    With ``enabled`` false nothing here is used and the controller is the nominal one.
+    The rear-end chance constraint uses ``limits.beta`` = Φ⁻¹(p_coll) for its σ_Δs term.
+    """
+
+    enabled: bool = Field(False, description="GP mean in the dynamics + covariance tightening")
+    model: str = Field("default", description='model file (.npz) or "default" (shipped)')
+    beta_lane: NonNeg = Field(1.645, description="β_lane of the lane margin β_lane σ_n")
+    delta_lat_max_m: NonNeg = Field(0.5, description="cap Δ_lat^max of the lane margin [m]")
+    process_noise_std: tuple[NonNeg, NonNeg, NonNeg] | Literal["gp"] = Field(
+        "gp", description='Σ_ν^½ on (v_x, v_y, ω) per step, or "gp": the learnt noise')
+    initial_std: tuple[NonNeg, NonNeg, NonNeg, NonNeg, NonNeg, NonNeg] = Field(
+        (0.0,) * 6, description="Σ_0^½ of the measured [X, Y, ψ, v_x, v_y, ω]")
+    lqr_q: tuple[NonNeg, NonNeg, NonNeg, NonNeg, NonNeg] = Field(
+        (1.0, 5.0, 1.0, 0.1, 0.1), description="LQR state weights on (X = Y, ψ, v_x, v_y, ω)")
+    lqr_r: tuple[Pos, Pos] = Field((1.0, 10.0), description="LQR input weights on (D, δ)")
+    lqr_speeds_mps: tuple[Pos, ...] = Field(
+        (3.0, 6.0, 10.0, 15.0, 20.0, 25.0, 30.0, 40.0),
+        description="cruise speeds of the LQR designs the gain is interpolated between")
+    min_denominator: Annotated[float, Field(gt=0, le=1)] = Field(
+        0.5, description="clamp of 1 − κ e_c in eq. (13)")
+
+
 class MpccConfig(Frozen):
     """Everything the SQP-MPCC controller of one car needs besides the car and road."""
 
@@ -85,6 +110,7 @@ class MpccConfig(Frozen):
     qp: QpSettings
     brake_D: Annotated[float, Field(ge=-1, le=0)] = Field(
         description="D of the safe braking command when the fallback plan is exhausted")
+    gp: GpSettings = GpSettings()
 
 
 def default_config(**changes) -> MpccConfig:
@@ -95,4 +121,4 @@ def default_config(**changes) -> MpccConfig:
 
 
 __all__ = ["MpccConfig", "Weights", "Limits", "SoftPenalty", "Scaling", "QpSettings",
-           "default_config", "build"]
+           "GpSettings", "default_config", "build"]
