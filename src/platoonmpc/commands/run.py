@@ -2,7 +2,9 @@
 
 Writes ``config.json`` (full resolved config, seed, versions), ``timeseries.csv``,
 ``metrics.json`` and figures to ``--out`` (default ``runs/<scenario>-<time>``);
-``--config FILE`` replays a run's ``config.json`` (or a scenario file).
+``--config FILE`` replays a run's ``config.json`` (or a scenario file); ``--gp on|off``
+switches the GP residual model and its tightening (docs/gp.md); with it on, config.json
+records the model file and its SHA-256 and ``margins.png`` shows the margins.
 """
 
 from __future__ import annotations
@@ -24,6 +26,8 @@ def register(subparsers) -> None:
     p.add_argument("--config", help="scenario file or a run's config.json (replay)")
     p.add_argument("--out", help="output directory (default runs/<scenario>-<time>)")
     p.add_argument("--seed", type=int, help="override the plant seed")
+    p.add_argument("--gp", choices=("on", "off"), help="GP model in the controller (default: "
+                   "the scenario's controller.gp.enabled)")
     p.add_argument("--json", action="store_true", help="print metrics.json to stdout")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--no-figures", action="store_true", help="skip the figures")
@@ -31,6 +35,7 @@ def register(subparsers) -> None:
 
 
 def main(args) -> int:
+    from ..mpc.gp_layer import model_file
     from ..road.files import load_road
     from ..sim.metrics import compute_metrics
     from ..sim.output import provenance, write_csv, write_json
@@ -43,19 +48,29 @@ def main(args) -> int:
     run = load_run_config(args.config or scenario_file(args.scenario))
     if args.seed is not None:
         run = run.replace(scenario={"seed": args.seed})
+    if args.gp is not None:
+        run = run.replace(controller={"gp": {"enabled": args.gp == "on"}})
+    gp_on = run.controller.gp.enabled
     name = run.scenario.name
     out = Path(args.out) if args.out else Path("runs") / f"{name}-{time.strftime('%Y%m%d-%H%M%S')}"
-    write_json(out / "config.json", {"run": run.model_dump(mode="json"), "provenance": provenance()})
+    meta = {"run": run.model_dump(mode="json"), "provenance": provenance()}
+    if gp_on:
+        meta["gp_model"] = model_file(run.controller.gp)
+    write_json(out / "config.json", meta)
     progress = not args.quiet and sys.stderr.isatty()
-    log, counters = run_single(run, progress=progress)
+    horizon: dict = {}
+    log, counters = run_single(run, progress=progress, horizon_log=horizon)
     ref = load_road(run.scenario.road).lane_reference(run.scenario.lane)
     metrics = compute_metrics(log, counters, ref, PAPER_CAR, run.controller.limits.mu,
-                              run.controller.Ts)
+                              run.controller.Ts, gp_enabled=gp_on)
     write_csv(out / "timeseries.csv", log)
     write_json(out / "metrics.json", metrics)
     if not args.no_figures:
         from ..viz.figures import run_figures
         run_figures(log, ref, out)
+        if horizon:
+            from ..viz.gp import margin_figure
+            margin_figure(horizon, out)
     if args.json:
         print(json.dumps(metrics, indent=2))
     else:

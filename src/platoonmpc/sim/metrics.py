@@ -37,8 +37,13 @@ def friction_violations(log: dict, mu: float, dt: float) -> int:
 
 
 def compute_metrics(log: dict, counters: dict, reference, params: VehicleParams, mu: float,
-                    dt: float) -> dict:
-    """The ``metrics.json`` of a run (see the README of ``platoonmpc run``)."""
+                    dt: float, gp_enabled: bool = False) -> dict:
+    """The ``metrics.json`` of a run (see the README of ``platoonmpc run`` and docs/gp.md).
+
+    ``tightening_lane_max_m`` / ``tightening_gap_max_m``: largest GP lane margin Δ_lat and
+    ego rear-end margin β σ_s,ego over the run and horizon [m]; ``gp_ms_*`` the layer's
+    time per step (eqs. 6–8, 13).
+    """
     ec, step, qp = log["e_c"], log["step_ms"], log["qp_ms"]
     return {
         "steps": int(ec.size),
@@ -59,4 +64,9 @@ def compute_metrics(log: dict, counters: dict, reference, params: VehicleParams,
         "qp_iter_median": float(np.median(log["qp_iter"])),
         "qp_iter_max": int(np.max(log["qp_iter"])),
         "distance_m": float(log["s"][-1] - log["s"][0]),
+        "gp_enabled": bool(gp_enabled),
+        "tightening_lane_max_m": float(np.max(log["tight_lane_max_m"])),
+        "tightening_gap_max_m": float(np.max(log["tight_gap_max_m"])),
+        "gp_ms_median": float(np.median(log["gp_ms"])),
+        "gp_ms_p99": float(np.percentile(log["gp_ms"], 99)),
     }

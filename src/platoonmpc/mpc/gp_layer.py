@@ -1,0 +1,286 @@
+"""The GP uncertainty layer of the controller: eqs. (6)–(8), (13) and III-B 2–3 per step.
+
+Along the scheduling trajectory (x̄_t, ū_t) — the shifted plan, before the QP, as in the
+paper — :class:`GpLayer` computes
+
+1. the Jacobians of the GP-corrected predictor (5), A_x,t = ∂f_nom/∂x + B_d J_t [B_dᵀ 0]
+   and A_u,t = ∂f_nom/∂u + B_d J_t [0 I] (eqs. 6–7), from the trained GP's CasADi mean
+   (:meth:`SparseGP.mean_expr`), and the closed loop A_cl,t = A_x,t − A_u,t K_t;
+2. the GP latent variance Σ_d^GP(z̄_t), z̄_t = [v̄_x, v̄_y, ω̄, D̄, δ̄] (eq. 4);
+3. Σ_x,t+1 = A_cl,t Σ_x,t A_cl,tᵀ + B_d (Σ_d^GP(z̄_t) + Σ_ν) B_dᵀ (eq. 8, closed form);
+4. the lane margin Δ_lat,t = min(β_lane σ_n,t, Δ_lat^max) [m] (III-B 2; the QP builder
+   takes metres, its slab rows are normalised) and the ego progress standard deviation
+   σ_s,t of eq. (13) with the denominator clamped (III-B 3).
+
+Covariances are of the six vehicle states [X, Y, ψ, v_x, v_y, ω] and the inputs (D, δ):
+the progress s and v_θ of the MPCC are virtual and carry no uncertainty; the ego progress
+spread is (13).
+
+**Ancillary gain K.** u = ū − K_t (x − x̄_t). K is the infinite-horizon discrete LQR gain
+(:func:`~platoonmpc.mpc.uncertainty.lqr_gain`) of the nominal model linearised on a
+straight line at heading 0 and cruise (drag-balancing D) for each speed of
+``gp.lqr_speeds_mps``, weights ``gp.lqr_q`` (X and Y weighted equally, so the cost is
+rotation invariant) and ``gp.lqr_r``. At stage t the gain is interpolated linearly in v̄_x,t
+between those designs and rotated to the heading ψ̄_t, K_t = K(v̄_x) T(ψ̄_t)ᵀ
+(:func:`~platoonmpc.mpc.uncertainty.rotate_gain`).
+
+**Cost.** Two compiled calls and one batched matrix product per step: (i) a CasADi map
+over the stages giving A_cl,t and the GP kernel vectors k_u(z̄_t); (ii) the quadratic forms
+k_uᵀ W k_u of the latent variance in NumPy — a dense (N × M)(M × M) product per output is
+BLAS work, which CasADi's generated scalar code runs ~20× slower; (iii) a compiled call for
+the recursion (8) and the margins.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+from typing import NamedTuple
+
+import casadi as ca
+import numpy as np
+
+from ..codegen import compiled
+from ..gp.data import nominal_fingerprint
+from ..gp.defaults import default_model_path
+from ..gp.files import GPModelError
+from ..gp.sparse import SparseGP
+from ..vehicle.nominal import NominalModel, dynamics_expr, rk4_expr
+from ..vehicle.params import VehicleParams
+from .settings import GpSettings, MpccConfig
+from .uncertainty import lqr_gain
+
+NV, NI, ND = 6, 2, 3  # vehicle states, physical inputs, GP outputs
+B_D6 = np.vstack([np.zeros((3, 3)), np.eye(3)])
+
+
+class Tightening(NamedTuple):
+    """Outcome of the layer at nodes t = 0 … N (node 0: the measured state).
+
+    Attributes
+    ----------
+    Sigma : ndarray (N+1, 6, 6)
+        Predicted covariance Σ_x,t of [X, Y, ψ, v_x, v_y, ω] (eq. 8).
+    lane_margin_m : ndarray (N+1,)
+        Δ_lat,t [m] (III-B 2).
+    sigma_s : ndarray (N+1,)
+        σ_s,ego,t [m] (eq. 13).
+    var_d : ndarray (N, 3)
+        Σ_d^GP(z̄_t) + Σ_ν (diagonal), (m/s)², (m/s)², (rad/s)² per step.
+    A_x, A_u, K : ndarray (N, 6, 6), (N, 6, 2), (N, 2, 6)
+        GP-corrected Jacobians (6)–(7) and the ancillary gains at t = 0 … N−1.
+    """
+
+    Sigma: np.ndarray
+    lane_margin_m: np.ndarray
+    sigma_s: np.ndarray
+    var_d: np.ndarray
+    A_x: np.ndarray
+    A_u: np.ndarray
+    K: np.ndarray
+
+
+def model_file(gs: GpSettings) -> dict[str, str]:
+    """Path and SHA-256 of the GP file of ``gs.model`` ("default" = the shipped model).
+
+    Raises
+    ------
+    GPModelError
+        If the file does not exist.
+    """
+    path = default_model_path() if gs.model == "default" else Path(gs.model)
+    if not path.is_file():
+        raise GPModelError(f"GP model file not found: {path}")
+    return {"path": str(path), "sha256": hashlib.sha256(path.read_bytes()).hexdigest()}
+
+
+def load_gp(gs: GpSettings, model: NominalModel) -> tuple[SparseGP, dict[str, str]]:
+    """The GP of ``gs.model`` checked against the nominal ``model``, and :func:`model_file`.
+
+    Raises
+    ------
+    GPModelError
+        Missing or invalid file, or a model trained for a different nominal model.
+    """
+    info = model_file(gs)
+    return SparseGP.load(info["path"], expect=nominal_fingerprint(model)), info
+
+
+def lqr_schedule(params: VehicleParams, cfg: MpccConfig) -> np.ndarray:
+    """LQR gains K(v) (n_v, 2, 6) at heading 0 for the speeds ``cfg.gp.lqr_speeds_mps``."""
+    gs = cfg.gp
+    nom = NominalModel(params, cfg.Ts, cfg.n_sub)
+    q = gs.lqr_q
+    Q = np.diag([q[0], q[0], q[1], q[2], q[3], q[4]])
+    R = np.diag(gs.lqr_r)
+    gains = []
+    for v in gs.lqr_speeds_mps:
+        D = (params.Croll + params.Cd * v**2) / (params.Cm1 - params.Cm2 * v)
+        u = [float(np.clip(D, params.D_min, params.D_max)), 0.0]
+        _, A, B = nom.f_disc_jac([0.0, 0.0, 0.0, v, 0.0, 0.0], u)
+        gains.append(lqr_gain(np.asarray(A), np.asarray(B), Q, R))
+    return np.array(gains)
+
+
+def _gp_jacobian(gp: SparseGP, z):
+    """J = ∂μ_GP/∂z (3×5, SX) in closed form, and the kernel vectors k_u,j(z) (M each).
+
+    ∂μ_j/∂z = −(y_scale,j / z_scale) ⊙ (z_s Σ_m α_jm k_jm − Uᵀ(α_j ⊙ k_j)) / ℓ²_j,
+    z_s the standardised input; sharing k_j with the variance and skipping the mean (the QP
+    model carries it) makes this a few times cheaper than differentiating ``mean_expr``.
+    """
+    zs = (z - ca.DM(gp.z_mean_)) / ca.DM(gp.z_scale_)
+    U = ca.DM(gp.inducing_)
+    M = gp.inducing_.shape[0]
+    rows, kvec = [], []
+    for j in range(ND):
+        ell2 = ca.DM(gp.lengthscales_[j] ** 2)
+        d = (ca.repmat(zs.T, M, 1) - U) / ca.repmat(ca.DM(gp.lengthscales_[j]).T, M, 1)
+        k = gp.signal_var_[j] * ca.exp(-0.5 * ca.sum2(d * d))
+        ak = k * ca.DM(gp.alpha_[j])
+        grad = (zs * ca.sum1(ak) - U.T @ ak) / ell2
+        rows.append((-gp.y_scale_[j] * grad / ca.DM(gp.z_scale_)).T)
+        kvec.append(k)
+    return ca.vertcat(*rows), kvec
+
+
+def _scheduled_gain(K_grid: np.ndarray, speeds, v, psi):
+    """K_t = K(v) T(ψ)ᵀ: piecewise-linear in v (clamped to the grid), rotated to ψ (SX)."""
+    vs = np.asarray(speeds, float)
+    order = np.argsort(vs)
+    vs, Kg = vs[order], K_grid[order]
+    K = ca.DM(Kg[0])
+    for i in range(len(vs) - 1):
+        ramp = ca.fmin(ca.fmax((v - vs[i]) / (vs[i + 1] - vs[i]), 0.0), 1.0)
+        K = K + ramp * ca.DM(Kg[i + 1] - Kg[i])
+    c, s = ca.cos(psi), ca.sin(psi)
+    kx, ky = K[:, 0], K[:, 1]
+    return ca.horzcat(c * kx - s * ky, s * kx + c * ky, K[:, 2:])
+
+
+class GpLayer:
+    """Compiled eq. (6)–(8), (13) and lane/rear-end margins along the scheduling trajectory.
+
+    Parameters
+    ----------
+    params : VehicleParams
+        Nominal parameters of the car (eq. 1).
+    cfg : MpccConfig
+        Horizon, T_s, n_sub and the ``gp`` section (margins, Σ_ν, Σ_0, LQR weights).
+    gp : SparseGP
+        Trained residual model for ``NominalModel(params, cfg.Ts, cfg.n_sub)``.
+
+    Attributes
+    ----------
+    K_grid : ndarray (n_v, 2, 6)
+        LQR designs at ``cfg.gp.lqr_speeds_mps``.
+    """
+
+    def __init__(self, params: VehicleParams, cfg: MpccConfig, gp: SparseGP):
+        gs, N = cfg.gp, cfg.N
+        self.N, self.gp, self.cfg = N, gp, cfg
+        self.K_grid = lqr_schedule(params, cfg)
+        if gs.process_noise_std == "gp":
+            self.var_nu = gp.noise_var_ * gp.y_scale_**2
+        else:
+            self.var_nu = np.asarray(gs.process_noise_std, float) ** 2
+        x, u = ca.SX.sym("x", 7), ca.SX.sym("u", 3)
+        z = ca.vertcat(x[3], x[4], x[5], u[0], u[1])
+        f = rk4_expr(lambda a, b: dynamics_expr(params, a, b), x[:NV], u[:NI], cfg.Ts, cfg.n_sub)
+        J, kvec = _gp_jacobian(gp, z)
+        Bd = ca.DM(B_D6)
+        A_x = ca.jacobian(f, x[:NV]) + Bd @ J[:, :3] @ Bd.T          # eq. (6)
+        A_u = ca.jacobian(f, u[:NI]) + Bd @ J[:, 3:]                 # eq. (7)
+        K = _scheduled_gain(self.K_grid, gs.lqr_speeds_mps, x[3], x[2])
+        lin = ca.Function("gp_lin", [ca.vertcat(x, u)],
+                          [ca.vertcat(ca.vec(A_x), ca.vec(A_u), ca.vec(K), *kvec)])
+        self._lin = _Buffered(compiled(lin.map(N)), [(N, 10)])
+        self._M = gp.inducing_.shape[0]
+        # (iii) recursion (8) and margins at every node
+        self._prop = _Buffered(compiled(self._propagation(gs, N)),
+                               [(N, NV * NV), (N, NV * NI), (N, NI * NV), (N, ND), (N + 1, 10)])
+        self._P = np.zeros((N, 10))
+
+    @staticmethod
+    def _propagation(gs: GpSettings, N: int) -> ca.Function:
+        Ax, Au = ca.SX.sym("Ax", NV * NV, N), ca.SX.sym("Au", NV * NI, N)
+        K = ca.SX.sym("K", NI * NV, N)
+        var = ca.SX.sym("var", ND, N)
+        F = ca.SX.sym("F", 10, N + 1)        # p_L (2), p_R (2), r (2), Φ, κ, p̄ (2)
+        Bd = ca.DM(B_D6)
+        S = ca.DM(np.diag(np.square(gs.initial_std)))
+        sig, lane, sig_s = [], [], []
+        for t in range(N + 1):
+            if t > 0:
+                A = (ca.reshape(Ax[:, t - 1], NV, NV)
+                     - ca.reshape(Au[:, t - 1], NV, NI) @ ca.reshape(K[:, t - 1], NI, NV))
+                S = A @ S @ A.T + Bd @ ca.diag(var[:, t - 1]) @ Bd.T      # eq. (8)
+            f = F[:, t]
+            d = f[2:4] - f[0:2]
+            width = ca.norm_2(d)
+            n_hat = d / width
+            sigma_n = ca.sqrt(ca.fmax(ca.bilin(S[:2, :2], n_hat, n_hat), 0.0))
+            lane.append(ca.fmin(ca.fmin(gs.beta_lane * sigma_n, gs.delta_lat_max_m),
+                                0.5 * width))                                # III-B 2
+            tau = ca.vertcat(ca.cos(f[6]), ca.sin(f[6]))
+            nrm = ca.vertcat(-ca.sin(f[6]), ca.cos(f[6]))
+            e_c = ca.dot(nrm, f[8:10] - f[4:6])
+            den = ca.fmax(1 - f[7] * e_c, gs.min_denominator)
+            sig_s.append(ca.sqrt(ca.fmax(ca.bilin(S[:2, :2], tau, tau), 0.0)) / den)  # (13)
+            sig.append(ca.vec(S))
+        return ca.Function(f"gp_prop_{N}", [Ax, Au, K, var, F],
+                           [ca.horzcat(*sig), ca.horzcat(*lane), ca.horzcat(*sig_s)])
+
+    def __call__(self, xbar: np.ndarray, ubar: np.ndarray, frame) -> Tightening:
+        """Covariances and margins along the scheduling trajectory (one step; not re-entrant).
+
+        Parameters
+        ----------
+        xbar : ndarray (N+1, 7)
+            Scheduling states ``[X, Y, ψ, v_x, v_y, ω, s]``; ``xbar[0]`` is measured.
+        ubar : ndarray (N, 3)
+            Scheduling inputs ``[D, δ, v_θ]``.
+        frame : PathFrame
+            Road frame at ``xbar[:, 6]`` (border points, position, heading, curvature).
+        """
+        N, gp = self.N, self.gp
+        P = self._P
+        P[:, :7], P[:, 7:] = xbar[:N], ubar
+        (out,) = self._lin(P)
+        i1, i2, i3 = NV * NV, NV * NV + NV * NI, NV * NV + 2 * NV * NI
+        A_x, A_u, K = out[:, :i1], out[:, i1:i2], out[:, i2:i3]
+        kv = out[:, i3:].reshape(N, ND, self._M).transpose(1, 0, 2)
+        quad = np.einsum("jnm,jnm->jn", kv @ gp.w_, kv)
+        var_d = (gp.y_scale_[:, None] ** 2 * np.maximum(gp.signal_var_[:, None] - quad, 0.0)).T
+        var_d += self.var_nu
+        Fm = np.column_stack([frame.p_left, frame.p_right, frame.xy, frame.heading, frame.kappa,
+                              xbar[:, :2]])
+        S, lane, sig_s = self._prop(A_x, A_u, K, var_d, Fm)
+
+        def mat(a, r, c):  # column-major stage blocks -> (N, r, c)
+            return a.reshape(-1, c, r).transpose(0, 2, 1).copy()
+        return Tightening(mat(S, NV, NV), lane.ravel().copy(), sig_s.ravel().copy(), var_d,
+                          mat(A_x, NV, NV), mat(A_u, NV, NI), mat(K, NI, NV))
+
+
+class _Buffered:
+    """A compiled function called through persistent column-major NumPy buffers.
+
+    NumPy ↔ DM conversion costs more than these small evaluations; each input is given as
+    an array of shape ``(n_col, n_row)`` (C order = the function's column-major layout).
+    """
+
+    def __init__(self, fn: ca.Function, in_shapes):
+        self._in = [np.zeros(shape) for shape in in_shapes]
+        self._out = [np.zeros((fn.size2_out(i), fn.size1_out(i))) for i in range(fn.n_out())]
+        self._buf, self._eval = fn.buffer()
+        for i, arr in enumerate(self._in):
+            self._buf.set_arg(i, memoryview(arr))
+        for i, arr in enumerate(self._out):
+            self._buf.set_res(i, memoryview(arr))
+
+    def __call__(self, *args):
+        for dst, src in zip(self._in, args):
+            dst[...] = src
+        self._eval()
+        return self._out

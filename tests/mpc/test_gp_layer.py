@@ -1,0 +1,138 @@
+"""The in-controller GP layer: eqs. (6)–(8), (13) and the III-B margins, independently checked."""
+
+import hashlib
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from platoonmpc.mpc.controller import Context, MpccController
+from platoonmpc.mpc.gp_layer import B_D6, GpLayer, load_gp
+from platoonmpc.mpc.settings import default_config
+from platoonmpc.mpc.uncertainty import lane_slab, lqr_gain, progress_std, rotate_gain
+from platoonmpc.road.files import load_road
+from platoonmpc.vehicle import PAPER_CAR, NominalModel
+
+CFG = default_config(gp={"enabled": True, "initial_std": [0.05, 0.05, 0.01, 0.05, 0.02, 0.01]})
+
+
+@pytest.fixture(scope="module")
+def setup():
+    """A controller on the curve of the bundled road after a few closed-loop steps."""
+    ref = load_road("gra_a90").lane_reference(1)
+    ctrl = MpccController(PAPER_CAR, CFG)
+    fr = ref.frame(np.array([760.0]))
+    x = np.array([fr.xy[0, 0], fr.xy[0, 1], fr.heading[0], 25.0, 0.0, 0.0])
+    nom = NominalModel(PAPER_CAR, CFG.Ts, CFG.n_sub)
+    horizon = np.arange(CFG.N + 1) * CFG.Ts
+    for k in range(5):
+        res = ctrl.step(x, k * CFG.Ts, Context(reference=ref, s_ref=760 + 25 * (k * CFG.Ts + horizon)))
+        x = np.asarray(nom.f_disc(x, res.command)).ravel()
+    xbar, ubar = ctrl.xbar.copy(), ctrl.ubar.copy()
+    tight = ctrl.gp_layer(xbar, ubar, ref.frame(xbar[:, 6]))
+    return ctrl, ref, nom, xbar, ubar, tight
+
+
+def test_jacobians_are_eqs_6_7_of_the_gp_corrected_model(setup):
+    ctrl, _, nom, xbar, ubar, tight = setup
+    gp = ctrl.gp_layer.gp
+    x, u = ca.SX.sym("x", 6), ca.SX.sym("u", 2)
+    g = ca.Function("g", [x, u], [nom.f_disc(x, u) + ca.DM(B_D6) @ gp.mean_expr(ca.vertcat(x[3:], u))])
+    jac = ca.Function("jac_g", [x, u], [ca.jacobian(g(x, u), x), ca.jacobian(g(x, u), u)])
+    h = 1e-6
+    for t in (0, 7, CFG.N - 1):
+        x0, u0 = xbar[t, :6], ubar[t, :2]
+        fd_x = np.column_stack([(np.asarray(g(x0 + h * e, u0)) - np.asarray(g(x0 - h * e, u0))).ravel()
+                                / (2 * h) for e in np.eye(6)])
+        fd_u = np.column_stack([(np.asarray(g(x0, u0 + h * e)) - np.asarray(g(x0, u0 - h * e))).ravel()
+                                / (2 * h) for e in np.eye(2)])
+        # the layer's closed-form J against AD of mean_expr (exact) and finite differences
+        ad_x, ad_u = (np.asarray(m) for m in jac(x0, u0))
+        np.testing.assert_allclose(tight.A_x[t], ad_x, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(tight.A_u[t], ad_u, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(tight.A_x[t], fd_x, rtol=1e-4, atol=1e-6)
+        np.testing.assert_allclose(tight.A_u[t], fd_u, rtol=1e-4, atol=1e-6)
+
+
+def test_variance_and_gain_per_stage(setup):
+    ctrl, _, _, xbar, ubar, tight = setup
+    layer, gp = ctrl.gp_layer, ctrl.gp_layer.gp
+    z = np.column_stack([xbar[:-1, 3:6], ubar[:, :2]])
+    _, var = gp.predict(z)
+    np.testing.assert_allclose(tight.var_d, var + gp.noise_var_ * gp.y_scale_**2, rtol=1e-6,
+                               atol=1e-7 * float(np.max(gp.signal_var_ * gp.y_scale_**2)))
+    # a design speed of the schedule: K_t is that LQR gain rotated to ψ̄_t
+    lay = GpLayer(PAPER_CAR, CFG.replace(gp={"lqr_speeds_mps": [25.0]}), gp)
+    q, r = CFG.gp.lqr_q, CFG.gp.lqr_r
+    nom = NominalModel(PAPER_CAR, CFG.Ts, CFG.n_sub)
+    D = (PAPER_CAR.Croll + PAPER_CAR.Cd * 625) / (PAPER_CAR.Cm1 - PAPER_CAR.Cm2 * 25)
+    _, A, B = nom.f_disc_jac([0, 0, 0, 25.0, 0, 0], [D, 0])
+    K0 = lqr_gain(np.asarray(A), np.asarray(B), np.diag([q[0], q[0], *q[1:]]), np.diag(r))
+    ref = load_road("gra_a90").lane_reference(1)
+    got = lay(xbar, ubar, ref.frame(xbar[:, 6])).K
+    np.testing.assert_allclose(got, rotate_gain(K0, xbar[:-1, 2]), rtol=1e-9, atol=1e-12)
+    assert layer.K_grid.shape == (len(CFG.gp.lqr_speeds_mps), 2, 6)
+
+
+def test_covariance_matches_monte_carlo_of_the_linearised_closed_loop(setup):
+    *_, tight = setup
+    rng = np.random.default_rng(0)
+    n = 40000
+    S0 = np.diag(np.square(CFG.gp.initial_std))
+    np.testing.assert_allclose(tight.Sigma[0], S0, atol=1e-15)
+    dx = rng.multivariate_normal(np.zeros(6), S0, size=n)
+    for t in range(CFG.N):
+        du = -dx @ tight.K[t].T                                    # u = ū − K (x − x̄)
+        w = rng.standard_normal((n, 3)) * np.sqrt(tight.var_d[t])
+        dx = dx @ tight.A_x[t].T + du @ tight.A_u[t].T + w @ B_D6.T
+        if t in (4, CFG.N - 1):
+            emp, S = np.cov(dx.T), tight.Sigma[t + 1]
+            scale = np.sqrt(np.outer(np.diag(S), np.diag(S)))
+            assert np.max(np.abs(emp - S) / scale) < 0.03      # ≈ 5 sampling std at n = 4e4
+
+
+def test_margins_equal_the_numpy_formulas_along_the_horizon(setup):
+    _, ref, _, xbar, _, tight = setup
+    fr = ref.frame(xbar[:, 6])
+    Sxy = tight.Sigma[:, :2, :2]
+    gs = CFG.gp
+    slab = lane_slab(fr.p_left, fr.p_right, Sxy, gs.beta_lane, gs.delta_lat_max_m)
+    np.testing.assert_allclose(tight.lane_margin_m, slab.delta_lat, rtol=1e-9, atol=1e-12)
+    e_c = np.einsum("ni,ni->n", fr.normal, xbar[:, :2] - fr.xy)
+    sig = progress_std(Sxy, fr.tangent, fr.kappa, e_c, gs.min_denominator)
+    np.testing.assert_allclose(tight.sigma_s, sig, rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.parametrize("sig_y, kappa, e_c, lane_want, den", [
+    (0.1, 0.01, 0.5, 1.645 * 0.1, 0.995),      # β σ_n below the cap; 1 − κ e_c = 0.995
+    (0.5, 0.5, 1.9, 0.5, 0.5),                  # capped at Δ_lat^max; denominator clamped
+])
+def test_tightening_hand_computed(sig_y, kappa, e_c, lane_want, den):
+    """Straight lane along X, 3.6 m wide, A = I, K = 0: Σ^xy stays diag(σ_X², σ_Y²)."""
+    N, sig_x = 3, 0.3
+    gs = CFG.gp.replace(initial_std=[sig_x, sig_y, 0, 0, 0, 0])
+    f = GpLayer._propagation(gs, N)
+    Ax = np.tile(np.eye(6).ravel(order="F")[:, None], (1, N))
+    F = np.tile(np.array([[5, 1.8, 5, -1.8, 5, 0, 0, kappa, 5, e_c]]).T, (1, N + 1))
+    S, lane, sig_s = f(Ax, np.zeros((12, N)), np.zeros((12, N)), 0.01 * np.ones((3, N)), F)
+    np.testing.assert_allclose(np.asarray(lane).ravel(), lane_want, rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(sig_s).ravel(), sig_x / den, rtol=1e-12)
+    S_N = np.asarray(S)[:, -1].reshape(6, 6, order="F")
+    np.testing.assert_allclose(np.diag(S_N), [sig_x**2, sig_y**2, 0, 0.03, 0.03, 0.03], atol=1e-15)
+
+
+def test_model_file_is_found_by_path_and_checked(tmp_path):
+    nom = NominalModel(PAPER_CAR, CFG.Ts, CFG.n_sub)
+    gp, info = load_gp(CFG.gp, nom)
+    copy = tmp_path / "m.npz"
+    copy.write_bytes(Path(info["path"]).read_bytes())
+    gp2, info2 = load_gp(CFG.gp.replace(model=str(copy)), nom)
+    assert info2 == {"path": str(copy), "sha256": hashlib.sha256(copy.read_bytes()).hexdigest()}
+    assert info2["sha256"] == info["sha256"]
+    np.testing.assert_array_equal(gp2.alpha_, gp.alpha_)
+    from platoonmpc.gp.files import GPModelError
+    with pytest.raises(GPModelError, match="n_sub"):
+        load_gp(CFG.gp, NominalModel(PAPER_CAR, CFG.Ts, n_sub=3))
+    with pytest.raises(GPModelError, match="not found"):
+        load_gp(CFG.gp.replace(model=str(tmp_path / "missing.npz")), nom)
