@@ -20,7 +20,7 @@ def record(y0, steps, out):
     """Append the QPs of ``steps`` of a closed loop started ``y0`` [m] off the centre."""
     th = np.linspace(0, np.pi, 80)
     ref = Centerline(np.c_[300 * np.sin(th), 300 * (1 - np.cos(th))], left_width=1.8, right_width=1.8)
-    cfg = default_config()
+    cfg = default_config(qp={"backend": "hpipm"})  # records the sparse OcpQp
     ctrl = MpccController(PAPER_CAR, cfg)
     plant = DualTrackPlant()
     plant.reset([0, y0, 0, 25.0, 0, 0])

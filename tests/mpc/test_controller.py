@@ -74,6 +74,7 @@ def test_failed_qp_falls_back_to_shifted_plan_then_brakes(monkeypatch):
                           np.zeros((dims.N + 1, dims.ng)), QpStatus.FAILED, -1, 0.0)
 
     monkeypatch.setattr(ctrl.solver, "solve", failing)
+    monkeypatch.setattr(ctrl.solver, "solve_condensed", failing)  # condensed back-ends
     res = ctrl.step(plant.state, 0.1, ctx)
     assert res.fallback == "shifted" and res.qp_status == QpStatus.FAILED
     np.testing.assert_allclose(res.u, plan[1])

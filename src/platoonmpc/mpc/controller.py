@@ -23,8 +23,7 @@ import numpy as np
 
 from ..qp import QpStatus, make_solver
 from ..vehicle.params import VehicleParams
-from ..vehicle.nominal import NominalModel
-from .gp_layer import GpLayer, load_gp
+from .condensed import CondensedBuilder
 from .model import NU, NX, Residual, augmented_step
 from .problem import NO_FRONT, MpccProblem
 from .settings import MpccConfig
@@ -70,11 +69,7 @@ class StepResult:
     x_pred, u_pred : ndarray (N+1, 7), (N, 3)
         Predicted mean trajectory (to broadcast).
     cov_pred : ndarray (N+1, 7, 7) or None
-        Predicted covariance (GP on): Σ_x,t of eq. (8) in the [X … ω] block; entry
-        (s, s) holds σ²_s,ego of eq. (13) (no cross terms: s is the MPCC's virtual state).
-    lane_margin, gap_margin : ndarray (N+1,) or None
-        GP on: lane margin Δ_lat,t [m] applied (max with the context's) and the ego part
-        β σ_s,ego,t [m] of the rear-end margin.
+        Predicted covariance (filled by the uncertainty layer).
     qp_status : QpStatus
         Worst status of this step's QPs.
     fallback : str
@@ -100,8 +95,6 @@ class StepResult:
     e_l: float
     timings: dict = field(default_factory=dict)
     cov_pred: np.ndarray | None = None
-    lane_margin: np.ndarray | None = None
-    gap_margin: np.ndarray | None = None
 
 
 class MpccController:
@@ -113,22 +106,16 @@ class MpccController:
         This car's nominal parameters.
     cfg : MpccConfig
     residual : callable, optional
-        GP residual-mean builder ``residual(z) -> 3×1 SX`` (eq. 3). With ``cfg.gp.enabled``
-        the default is the mean of the GP file ``cfg.gp.model`` (eq. 5), and the
-        uncertainty layer (:class:`~platoonmpc.mpc.gp_layer.GpLayer`) tightens the lane
-        and rear-end rows before each QP; with it disabled the controller is nominal.
+        GP residual-mean builder ``residual(z) -> 3×1 SX`` (eq. 3).
     """
 
     def __init__(self, params: VehicleParams, cfg: MpccConfig, residual: Residual | None = None):
         self.params, self.cfg = params, cfg
-        self.gp_layer = self.gp_file = None
-        if cfg.gp.enabled:
-            gp, self.gp_file = load_gp(cfg.gp, NominalModel(params, cfg.Ts, cfg.n_sub))
-            self.gp_layer = GpLayer(params, cfg, gp)
-            residual = residual or gp.mean_expr
         self.problem = MpccProblem(params, cfg, residual)
         self.solver = make_solver(cfg.qp.backend, self.problem.dims, tol=cfg.qp.tol,
                                   max_iter=cfg.qp.max_iter)
+        # condensed back-ends get their QP straight from compiled code (fast path)
+        self.condenser = CondensedBuilder(self.problem) if self.solver.condensed else None
         self._g = augmented_step(params, cfg.Ts, cfg.n_sub, residual)
         self.xbar: np.ndarray | None = None
         self.ubar = np.zeros((cfg.N, NU))
@@ -184,27 +171,24 @@ class MpccController:
             self._shift()
         s0, e_c, e_l = self._inject(state6, ctx.reference)
         margin = np.zeros(N + 1) if ctx.lane_margin is None else np.asarray(ctx.lane_margin, float)
-        tight, gp_ms = None, 0.0
-        if self.gp_layer is not None:  # eq. (8) along the scheduling trajectory, pre-QP
-            tg = time.perf_counter()
-            tight = self.gp_layer(self.xbar, self.ubar, ctx.reference.frame(self.xbar[:, 6]))
-            margin = np.maximum(margin, tight.lane_margin_m)
-            gp_ms = 1e3 * (time.perf_counter() - tg)
         if ctx.front_s is None:
             s_max = np.full(N + 1, NO_FRONT)
         else:
             sig = np.zeros(N + 1) if ctx.front_sigma is None else np.asarray(ctx.front_sigma, float)
-            if tight is not None:  # σ²_Δs = σ²_s,front + σ²_s,ego (independent)
-                sig = np.hypot(sig, tight.sigma_s)
             s_max = np.asarray(ctx.front_s, float) - (cfg.limits.d_safe_m + cfg.limits.beta * sig)
         xbar, ubar = self.xbar.copy(), self.ubar.copy()
         worst, qp_ms, build_ms, iters, sol = QpStatus.SOLVED, 0.0, 0.0, 0, None
         for _ in range(cfg.sqp_passes):
             tb = time.perf_counter()
             frame = ctx.reference.frame(xbar[:, 6])
-            qp = self.problem.build(xbar, ubar, self.u_prev, frame, ctx.s_ref, margin, s_max)
-            build_ms += 1e3 * (time.perf_counter() - tb)
-            sol = self.solver.solve(qp)
+            if self.condenser is not None:
+                qp = self.condenser.build(xbar, ubar, self.u_prev, frame, ctx.s_ref, margin, s_max)
+                build_ms += 1e3 * (time.perf_counter() - tb)
+                sol = self.solver.solve_condensed(qp)
+            else:
+                qp = self.problem.build(xbar, ubar, self.u_prev, frame, ctx.s_ref, margin, s_max)
+                build_ms += 1e3 * (time.perf_counter() - tb)
+                sol = self.solver.solve(qp)
             qp_ms += sol.solve_ms
             iters += max(sol.iterations, 0)
             worst = max(worst, sol.status)
@@ -233,17 +217,10 @@ class MpccController:
             log.info("t=%.2f s: soft constraints active, max slack %.3g", t, slack_max)
         self.u_prev = u.copy()
         timings = {"step_ms": 1e3 * (time.perf_counter() - t_start), "qp_ms": qp_ms,
-                   "build_ms": build_ms, "qp_iter": iters, "gp_ms": gp_ms}
-        cov = None
-        if tight is not None:
-            cov = np.zeros((N + 1, NX, NX))
-            cov[:, :6, :6], cov[:, 6, 6] = tight.Sigma, tight.sigma_s**2
+                   "build_ms": build_ms, "qp_iter": iters}
         return StepResult(command=u[:2].copy(), u=u.copy(), x_pred=self.xbar.copy(),
                           u_pred=self.ubar.copy(), qp_status=QpStatus(worst), fallback=fallback,
-                          slack=slack, slack_max=slack_max, s0=s0, e_c=e_c, e_l=e_l,
-                          timings=timings, cov_pred=cov,
-                          lane_margin=None if tight is None else margin,
-                          gap_margin=None if tight is None else cfg.limits.beta * tight.sigma_s)
+                          slack=slack, slack_max=slack_max, s0=s0, e_c=e_c, e_l=e_l, timings=timings)
 
     def _admissible(self, u: np.ndarray) -> bool:
         p, eps = self.params, 1e-6

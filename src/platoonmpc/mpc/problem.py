@@ -53,7 +53,8 @@ class MpccProblem:
         nf = lim.friction_facets
         rho = np.array([soft.lane] + [soft.friction] * nf + [soft.rear])
         self.qp.rho1[:], self.qp.rho2[:] = rho[:, 0], rho[:, 1]
-        self._P = np.zeros((st.NP, N + 1))
+        self.P_rows = np.zeros((N + 1, st.NP))  # one row per stage (CasADi's column-major P)
+        self._P = self.P_rows.T
         self._wf = np.ones(N + 1)
         self._wf[-1] = cfg.weights.terminal_factor
         self.last_blocks: dict[str, np.ndarray] = {}
@@ -71,22 +72,7 @@ class MpccProblem:
         s_max : (N+1,) rear-end bound ``s_front − d_safe − β σ`` [m] (NO_FRONT if none).
         """
         P, N, qp = self._P, self.cfg.N, self.qp
-        uext = np.vstack([u_prev, ubar])  # u_{t-1}, t = 0..N
-        P[0:7] = xbar.T
-        P[7:10] = uext.T
-        P[10:13, :N] = np.diff(uext, axis=0).T
-        P[10:13, N] = 0.0
-        P[13:20, :N] = xbar[1:].T
-        P[st.P_S0] = frame.s
-        P[st.P_R0] = frame.xy.T
-        P[st.P_PHI0] = frame.heading
-        P[st.P_KAP] = frame.kappa
-        P[st.P_PL] = frame.p_left.T
-        P[st.P_PR] = frame.p_right.T
-        P[st.P_SREF] = s_ref
-        P[st.P_MARGIN] = lane_margin
-        P[st.P_SMAX] = s_max
-        P[st.P_WF] = self._wf
+        uext = self.fill(xbar, ubar, u_prev, frame, s_ref, lane_margin, s_max)
         # the arc model is centred on the frame's s (clamped at open ends): keep s̄ there
         blocks = self.stage.evaluate(P)
         self.last_blocks = blocks
@@ -103,6 +89,28 @@ class MpccProblem:
         qp.ubu[:] = (self.du_ub - dw) / self.T_du
         qp.x0[:] = 0.0
         return qp
+
+    def fill(self, xbar: np.ndarray, ubar: np.ndarray, u_prev: np.ndarray, frame,
+             s_ref: np.ndarray, lane_margin: np.ndarray, s_max: np.ndarray) -> np.ndarray:
+        """Write the stage parameters (``P_rows``) of :meth:`build`; returns ``u_{t−1}``, (N+1, 3)."""
+        P, N = self._P, self.cfg.N
+        uext = np.vstack([u_prev, ubar])  # u_{t-1}, t = 0..N
+        P[0:7] = xbar.T
+        P[7:10] = uext.T
+        P[10:13, :N] = np.diff(uext, axis=0).T
+        P[10:13, N] = 0.0
+        P[13:20, :N] = xbar[1:].T
+        P[st.P_S0] = frame.s
+        P[st.P_R0] = frame.xy.T
+        P[st.P_PHI0] = frame.heading
+        P[st.P_KAP] = frame.kappa
+        P[st.P_PL] = frame.p_left.T
+        P[st.P_PR] = frame.p_right.T
+        P[st.P_SREF] = s_ref
+        P[st.P_MARGIN] = lane_margin
+        P[st.P_SMAX] = s_max
+        P[st.P_WF] = self._wf
+        return uext
 
     def unscale(self, zx: np.ndarray, zu: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Steps ``(δξ, δΔu)`` in physical units from the scaled QP solution."""

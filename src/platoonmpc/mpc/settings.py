@@ -66,9 +66,10 @@ class Scaling(Frozen):
 class QpSettings(Frozen):
     """Choice and tolerances of the QP back-end."""
 
-    backend: str = "hpipm"
+    backend: str = Field("daqp", description="QP back-end: daqp (condensed, default), hpipm "
+                         "(sparse), osqp (condensed), clarabel (reference)")
     tol: Annotated[float, Field(gt=0, le=1e-2)] = 1e-6
-    max_iter: Annotated[int, Field(ge=5, le=1000)] = 50
+    max_iter: Annotated[int, Field(ge=5, le=1000)] = 200
 
 
 class GpSettings(Frozen):

@@ -82,6 +82,8 @@ class StageData:
     ----------
     fn : casadi.Function
         ``fn(P) -> out`` with ``P`` of shape (NP, N+1) and ``out`` (n_out, N+1).
+    stage_fn : casadi.Function
+        The (SX, not compiled) single-stage function ``fn`` maps, for composition.
     layout : dict[str, tuple[slice, tuple]]
         Output rows and the row-major shape of each block.
     dims : OcpDims
@@ -166,8 +168,8 @@ class StageData:
             off += v.size1()
             flat.append(v)
         self.n_out = off
-        stage = ca.Function("mpcc_stage", [P], [ca.vertcat(*flat)])
-        self.fn = compiled(stage.map(cfg.N + 1))
+        self.stage_fn = ca.Function("mpcc_stage", [P], [ca.vertcat(*flat)])
+        self.fn = compiled(self.stage_fn.map(cfg.N + 1))
         ng = n_rows(cfg)
         pat = {k: np.asarray(ca.DM(outs[k].sparsity(), 1)) > 0 for k in ("A", "B", "Q", "C", "D")}
         pat["Q"] = pat["Q"] | np.eye(NXI, dtype=bool)

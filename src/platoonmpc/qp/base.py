@@ -28,6 +28,7 @@ class QpSolver(abc.ABC):
     """
 
     name: str = "abstract"
+    condensed: bool = False  # True: also solves a CondensedQp (solve_condensed)
 
     def __init__(self, dims: OcpDims, tol: float = 1e-6, max_iter: int = 50):
         self.dims = dims
@@ -39,12 +40,22 @@ class QpSolver(abc.ABC):
         """Solve one QP; never raises on numerical trouble (status says so)."""
 
 
-def make_solver(name: str, dims: OcpDims, **options) -> QpSolver:
-    """Instantiate the back-end called ``name`` (``"hpipm"``, ``"clarabel"``)."""
-    from .clarabel_backend import ClarabelSolver
-    from .hpipm import HpipmSolver
+BACKENDS = ("hpipm", "daqp", "osqp", "clarabel")
 
-    registry = {"hpipm": HpipmSolver, "clarabel": ClarabelSolver}
+
+def make_solver(name: str, dims: OcpDims, **options) -> QpSolver:
+    """Instantiate the back-end called ``name`` (one of :data:`BACKENDS`).
+
+    Back-ends with ``condensed = True`` also offer ``solve_condensed(CondensedQp)``,
+    the fast path of the controller.
+    """
+    from .clarabel_backend import ClarabelSolver
+    from .daqp_backend import DaqpSolver
+    from .hpipm import HpipmSolver
+    from .osqp_backend import OsqpSolver
+
+    registry = {"hpipm": HpipmSolver, "clarabel": ClarabelSolver, "daqp": DaqpSolver,
+                "osqp": OsqpSolver}
     try:
         cls = registry[name]
     except KeyError:

@@ -1,0 +1,147 @@
+"""Condensed (state-eliminated) form of an OCP-QP, the input of dense QP back-ends.
+
+With ``x_0`` fixed, the dynamics give every state as an affine function of the stacked
+inputs ``w = [u_0; …; u_{N−1}]`` (``n = N nu`` variables), ``x_t = Γ_t w + x̂_t`` with
+``x̂_0 = x_0``, ``x̂_{t+1} = A_t x̂_t + b_t``, ``Γ_{t+1} = A_t Γ_t + B_t E_t``. Substituting
+into eq. (11)/(12) gives the dense QP
+
+.. math::
+
+    \\min_w \\tfrac12 w^\\top H w + f^\\top w \\quad
+    \\text{s.t.}\\ lb \\le w \\le ub,\\ lbA \\le A w \\le ubA,
+
+with ``H = Σ Γ_tᵀ Q_t Γ_t + Σ (E_tᵀ S_t Γ_t + Γ_tᵀ S_tᵀ E_t) + blkdiag(R_t)`` positive
+definite whenever ``R_t ≻ 0`` (the sparse MPCC Hessian is only semidefinite).
+
+Row layout of ``A`` (fixed, so that an active set can be shifted by one stage): for each
+stage ``t = 0..N`` the ``ng`` general rows ``C_t x_t + D_t u_t`` followed by the
+``nb`` state-box rows ``x_t[box]`` (those of ``t = 0`` are constant). Soft general rows
+keep the exact penalty ``ρ1 σ + ½ ρ2 σ²`` of :mod:`platoonmpc.qp.ocp` on their
+violation, in the same (row) units. Rows that do not depend on ``w`` (``zero_rows``)
+only contribute a constant and are left out by the solvers.
+
+:func:`condense` is the NumPy reference; the MPCC builds the same object with one
+compiled call (:mod:`platoonmpc.mpc.condensed`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .ocp import OcpDims, OcpQp
+
+
+class CondensedQp:
+    """Arrays of one condensed QP (pre-allocated; builders overwrite them in place).
+
+    Parameters
+    ----------
+    dims : OcpDims
+        Structure of the OCP-QP this QP was condensed from.
+    box : sequence of int
+        State components with box rows (the others must be unbounded).
+
+    Attributes
+    ----------
+    H (n, n), f (n,), lb, ub (n,) : cost and input boxes.
+    A (m, n), lbA, ubA (m,) : rows, ``m = (N+1)(ng+nb)``, stage-major (see module doc).
+    Gam ((N+1) nx, n), xhat ((N+1) nx,) : states ``x = Gam w + xhat`` (stage-major).
+    rho1, rho2 (N+1, ng) : soft-row penalties (ignored for hard rows).
+    zero_rows (m,) bool : rows independent of ``w`` (left out by the solvers).
+    """
+
+    def __init__(self, dims: OcpDims, box):
+        self.dims = dims
+        self.box = np.asarray(box, dtype=int)
+        N, nx, nu, ng = dims.N, dims.nx, dims.nu, dims.ng
+        self.n, self.nb = N * nu, self.box.size
+        self.row = ng + self.nb  # rows per stage
+        self.m = (N + 1) * self.row
+        n, m = self.n, self.m
+        self.H, self.f = np.zeros((n, n)), np.zeros(n)
+        self.lb, self.ub = np.full(n, -np.inf), np.full(n, np.inf)
+        self.A, self.lbA, self.ubA = np.zeros((m, n)), np.full(m, -np.inf), np.full(m, np.inf)
+        self.Gam, self.xhat = np.zeros(((N + 1) * nx, n)), np.zeros((N + 1) * nx)
+        self.rho1, self.rho2 = np.ones((N + 1, ng)), np.ones((N + 1, ng))
+        self.zero_rows = np.zeros(m, dtype=bool)
+        general = np.zeros((N + 1, self.row), dtype=bool)
+        general[:, :ng] = True
+        self.general = general.ravel()  # general (not box) rows
+        soft = np.zeros((N + 1, self.row), dtype=bool)
+        soft[:, :ng] = dims.soft
+        self.soft = soft.ravel()
+
+    def states(self, w: np.ndarray) -> np.ndarray:
+        """State trajectory ``x = Γ w + x̂``, shape (N+1, nx)."""
+        return (self.Gam @ w + self.xhat).reshape(self.dims.N + 1, self.dims.nx)
+
+    def slack(self, w: np.ndarray) -> np.ndarray:
+        """Soft-row violations ``max(lbA − Aw, Aw − ubA, 0)`` at ``w``, shape (N+1, ng)."""
+        g = self.A @ w
+        with np.errstate(invalid="ignore"):
+            viol = np.maximum(np.maximum(self.lbA - g, g - self.ubA), 0.0)
+        viol[~self.soft] = 0.0
+        viol = np.nan_to_num(viol, nan=np.inf)
+        return viol.reshape(self.dims.N + 1, self.row)[:, :self.dims.ng]
+
+    def shift_rows(self, v: np.ndarray) -> np.ndarray:
+        """Per-row vector (``m``) moved one stage earlier; the last stage repeats."""
+        s = v.reshape(self.dims.N + 1, self.row)
+        out = np.empty_like(s)
+        out[:-1], out[-1] = s[1:], s[-1]
+        return out.ravel()
+
+    def shift_inputs(self, v: np.ndarray) -> np.ndarray:
+        """Per-input vector (``n``) moved one stage earlier; the last stage repeats."""
+        nu = self.dims.nu
+        out = np.empty_like(v)
+        out[:-nu], out[-nu:] = v[nu:], v[-nu:]
+        return out
+
+
+def bounded_states(qp: OcpQp) -> np.ndarray:
+    """State components with a finite bound at some stage ``t ≥ 1``."""
+    return np.flatnonzero((np.isfinite(qp.lbx[1:]) | np.isfinite(qp.ubx[1:])).any(axis=0))
+
+
+def condense(qp: OcpQp, out: CondensedQp | None = None) -> CondensedQp:
+    """Eliminate the states of ``qp`` (NumPy reference implementation).
+
+    Parameters
+    ----------
+    qp : OcpQp
+        Sparse QP of eq. (11) in OCP form.
+    out : CondensedQp, optional
+        Target to overwrite (its ``box`` must cover every bounded state).
+    """
+    d = qp.dims
+    N, nx, nu, ng = d.N, d.nx, d.nu, d.ng
+    c = out if out is not None else CondensedQp(d, bounded_states(qp))
+    n = c.n
+    Gam = np.zeros((N + 1, nx, n))
+    xh = np.zeros((N + 1, nx))
+    xh[0] = qp.x0
+    E = np.zeros((N, nu, n))
+    for t in range(N):
+        E[t, :, t * nu:(t + 1) * nu] = np.eye(nu)
+        Gam[t + 1] = qp.A[t] @ Gam[t] + qp.B[t] @ E[t]
+        xh[t + 1] = qp.A[t] @ xh[t] + qp.b[t]
+    SG = np.einsum("tai,tib->ab", E.transpose(0, 2, 1) @ qp.S, Gam[:N])
+    c.H[:] = (np.einsum("tia,tij,tjb->ab", Gam, qp.Q, Gam) + SG + SG.T
+              + np.einsum("tia,tij,tjb->ab", E, qp.R, E))
+    c.f[:] = (np.einsum("tia,ti->a", Gam, np.einsum("tij,tj->ti", qp.Q, xh) + qp.q)
+              + np.einsum("tia,ti->a", E, qp.r + np.einsum("tij,tj->ti", qp.S, xh[:N])))
+    c.lb[:], c.ub[:] = qp.lbu.ravel(), qp.ubu.ravel()
+    A = c.A.reshape(N + 1, c.row, n)
+    lbA, ubA = c.lbA.reshape(N + 1, c.row), c.ubA.reshape(N + 1, c.row)
+    A[:, :ng] = np.einsum("tij,tjb->tib", qp.C, Gam)
+    A[:N, :ng] += np.einsum("tij,tjb->tib", qp.D, E)
+    g0 = np.einsum("tij,tj->ti", qp.C, xh)
+    lbA[:, :ng], ubA[:, :ng] = qp.lg - g0, qp.ug - g0
+    A[:, ng:] = Gam[:, c.box]
+    lbA[:, ng:], ubA[:, ng:] = qp.lbx[:, c.box] - xh[:, c.box], qp.ubx[:, c.box] - xh[:, c.box]
+    lbA[0, ng:], ubA[0, ng:] = -np.inf, np.inf  # x_0 is fixed, its box unused
+    c.Gam[:], c.xhat[:] = Gam.reshape(-1, n), xh.ravel()
+    c.rho1[:], c.rho2[:] = qp.rho1, qp.rho2
+    c.zero_rows[:] = ~np.any(c.A != 0.0, axis=1)
+    return c

@@ -1,0 +1,132 @@
+"""DAQP back-end: dual active-set solver on the condensed QP, warm-started by shifting.
+
+The QP is condensed (:mod:`platoonmpc.qp.condensed`; H ≻ 0 as DAQP requires) and handed
+to one persistent ``daqp.Model``: ``setup`` on the first call, ``update`` of all values
+afterwards (no re-allocation). Soft rows use DAQP's own soft constraints with per-row
+weights, which reproduce the exact penalty ``ρ1 σ + ½ ρ2 σ²`` of the sparse form
+(``w = ρ1``, ``rho = 1/ρ2``). Warm start: the active set of the previous solve, moved one
+stage earlier (receding horizon), is the initial working set; should DAQP reject it,
+the QP is solved again from a cold start, so a warm start only ever changes the time.
+"""
+
+from __future__ import annotations
+
+import time
+
+import daqp
+import numpy as np
+
+from .base import QpSolver
+from .condensed import CondensedQp, bounded_states, condense
+from .ocp import OcpDims, OcpQp, QpSolution, QpStatus
+
+_SOFT, _ACTIVE, _LOWER = 8, 1, 2
+_ITERLIMIT = -4
+
+
+class DaqpSolver(QpSolver):
+    """Condensed QP solved by DAQP.
+
+    Parameters
+    ----------
+    dims : OcpDims
+    tol : float
+        Primal feasibility tolerance of DAQP (its dual tolerance stays at the default).
+    max_iter : int
+        Active-set iteration limit.
+    warm_start : bool
+        Start from the shifted active set of the previous solve.
+    """
+
+    name = "daqp"
+    condensed = True
+
+    def __init__(self, dims: OcpDims, tol: float = 1e-6, max_iter: int = 200, warm_start: bool = True):
+        super().__init__(dims, tol, max_iter)
+        self.warm_start = bool(warm_start)
+        self._model: daqp.Model | None = None
+        self._cqp: CondensedQp | None = None
+        self._lam: np.ndarray | None = None
+        self._weights: tuple | None = None
+
+    def solve(self, qp: OcpQp) -> QpSolution:
+        """Condense ``qp`` (NumPy) and solve it; see :class:`~platoonmpc.qp.base.QpSolver`."""
+        t0 = time.perf_counter()
+        if self._cqp is None or not np.all(np.isin(bounded_states(qp), self._cqp.box)):
+            self._cqp = CondensedQp(qp.dims, bounded_states(qp))
+        sol = self.solve_condensed(condense(qp, self._cqp))
+        sol.solve_ms = 1e3 * (time.perf_counter() - t0)
+        return sol
+
+    def _buffers(self, c: CondensedQp) -> None:
+        n, m = c.n, c.m
+        self._bu, self._bl = np.empty(n + m), np.empty(n + m)
+        sense = np.zeros(n + m, dtype=np.intc)
+        sense[n:][c.soft] = _SOFT
+        self._sense0 = sense
+        self._rows = np.arange(n + m)
+
+    def _set_weights(self, c: CondensedQp) -> None:
+        key = (c.rho1.tobytes(), c.rho2.tobytes())
+        if key == self._weights:
+            return
+        n = c.n
+        rho, w = np.full(n + c.m, 1e-6), np.zeros(n + c.m)
+        sel = n + np.flatnonzero(c.soft)
+        soft = self.dims.soft
+        rho[sel] = 1.0 / c.rho2[:, soft].ravel()
+        w[sel] = c.rho1[:, soft].ravel()
+        self._model.soft_weights(rho_l=rho, rho_u=rho, w_l=w, w_u=w)
+        self._weights = key
+
+    def _sense(self) -> np.ndarray:
+        if not self.warm_start or self._lam is None:
+            return self._sense0
+        c, n = self._cqp_last, self._cqp_last.n
+        lam = np.concatenate([c.shift_inputs(self._lam[:n]), c.shift_rows(self._lam[n:])])
+        sense = self._sense0.copy()
+        sense[lam != 0.0] |= _ACTIVE
+        sense[lam < 0.0] |= _LOWER
+        return sense
+
+    def solve_condensed(self, c: CondensedQp) -> QpSolution:
+        """Solve a condensed QP (fast path: the caller built ``c`` in place)."""
+        t0 = time.perf_counter()
+        n, N, nu = c.n, self.dims.N, self.dims.nu
+        first = self._model is None
+        if first:
+            self._buffers(c)
+        bu, bl = self._bu, self._bl
+        bu[:n], bl[:n] = c.ub, c.lb
+        bu[n:], bl[n:] = c.ubA, c.lbA
+        bu[n:][c.zero_rows], bl[n:][c.zero_rows] = np.inf, -np.inf
+        self._cqp_last = c
+        warm = not first and self.warm_start and self._lam is not None
+        sense = self._sense() if warm else self._sense0
+        t1 = time.perf_counter()
+        if first:
+            self._model = daqp.Model()
+            self._model.settings = {"iter_limit": self.max_iter, "primal_tol": self.tol, "eps_prox": 0.0}
+            flag, _ = self._model.setup(c.H, c.f, c.A, bu, bl, sense)
+        else:
+            flag = self._model.update(H=c.H, f=c.f, A=c.A, bupper=bu, blower=bl, sense=sense)
+        if flag >= 0:
+            self._set_weights(c)
+            w, _, exitflag, info = self._model.solve()
+            if warm and exitflag < 0 and exitflag != _ITERLIMIT:  # rejected warm start
+                self._model.update(sense=self._sense0)
+                w, _, exitflag, info = self._model.solve()
+        else:
+            w, exitflag, info = np.full(n, np.nan), flag, {"iterations": -1, "solve_time": 0.0}
+        t2 = time.perf_counter()
+        status = (QpStatus.SOLVED if exitflag > 0 else
+                  QpStatus.INACCURATE if exitflag == _ITERLIMIT else QpStatus.FAILED)
+        if not np.all(np.isfinite(w)):
+            status = QpStatus.FAILED
+        self._lam = info["lam"] if status == QpStatus.SOLVED else None
+        x = c.states(w)
+        sol = QpSolution(x, w.reshape(N, nu), c.slack(w), status, int(info["iterations"]),
+                         1e3 * (time.perf_counter() - t0),
+                         {"exitflag": int(exitflag), "solver_ms": 1e3 * float(info["solve_time"]),
+                          "native_ms": 1e3 * (t2 - t1), "warm": warm})
+        return sol

@@ -1,0 +1,110 @@
+"""Condensed back-ends (DAQP, OSQP) vs the Clarabel reference on recorded and random QPs."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from platoonmpc.qp import OcpQp, QpStatus, make_solver
+from platoonmpc.qp.condensed import condense
+
+from test_backends import random_qp
+
+DATA = Path(__file__).parents[1] / "data" / "mpcc_qps.npz"
+OPTS = {"daqp": {"tol": 1e-8, "max_iter": 500}, "osqp": {"tol": 1e-7, "max_iter": 20000}}
+
+
+def recorded():
+    data = np.load(DATA)
+    return [OcpQp.from_npz({k[len(f"{i}_"):]: data[k] for k in data.files if k.startswith(f"{i}_")})
+            for i in range(int(data["count"]))]
+
+
+def assert_same(a, b, atol=1e-5):
+    np.testing.assert_allclose(a.x, b.x, atol=atol)
+    np.testing.assert_allclose(a.u, b.u, atol=atol)
+    np.testing.assert_allclose(a.slack, b.slack, atol=atol)
+
+
+@pytest.fixture(scope="module")
+def qps_and_refs():
+    qps = recorded()
+    return qps, [make_solver("clarabel", q.dims, tol=1e-10).solve(q) for q in qps]
+
+
+def test_condensed_form_reproduces_sparse_objective_and_rows(qps_and_refs):
+    """At the reference solution, the condensed states, cost and rows equal the sparse ones."""
+    for qp, ref in zip(*qps_and_refs):
+        c = condense(qp)
+        w = ref.u.ravel()
+        np.testing.assert_allclose(c.states(w), ref.x, atol=1e-9)
+        sparse_cost = sum(0.5 * x @ Q @ x + q @ x for x, Q, q in zip(ref.x, qp.Q, qp.q))
+        sparse_cost += sum(0.5 * u @ R @ u + r @ u for u, R, r in zip(ref.u, qp.R, qp.r))
+        x0_cost = 0.5 * qp.x0 @ qp.Q[0] @ qp.x0 + qp.q[0] @ qp.x0
+        dense_cost = 0.5 * w @ c.H @ w + c.f @ w
+        # constant terms of the sparse cost in x̂ are dropped by condensing
+        xh = c.xhat.reshape(qp.dims.N + 1, qp.dims.nx)
+        const = sum(0.5 * x @ Q @ x + q @ x for x, Q, q in zip(xh, qp.Q, qp.q))
+        assert dense_cost + const == pytest.approx(sparse_cost, rel=1e-9, abs=1e-9)
+        assert x0_cost == pytest.approx(0.0)
+        np.testing.assert_allclose(c.slack(w), ref.slack, atol=1e-8)
+        assert np.all(np.linalg.eigvalsh(c.H) > 0)  # DAQP needs H ≻ 0
+
+
+@pytest.mark.parametrize("name", ["daqp", "osqp"])
+def test_recorded_qps_match_clarabel(name, qps_and_refs):
+    slack_seen = False
+    for qp, ref in zip(*qps_and_refs):
+        sol = make_solver(name, qp.dims, **OPTS[name]).solve(qp)
+        assert sol.status == QpStatus.SOLVED
+        assert_same(sol, ref)
+        slack_seen |= sol.slack.max() > 1e-3
+    assert slack_seen
+
+
+@pytest.mark.parametrize("name", ["daqp", "osqp"])
+@pytest.mark.parametrize("seed", range(3))
+@pytest.mark.parametrize("infeasible", [False, True])
+def test_random_qps_match_clarabel(name, seed, infeasible):
+    qp = random_qp(seed, infeasible=infeasible)
+    ref = make_solver("clarabel", qp.dims, tol=1e-10).solve(qp)
+    sol = make_solver(name, qp.dims, **OPTS[name]).solve(qp)
+    assert sol.status == QpStatus.SOLVED
+    assert_same(sol, ref)
+    assert np.all(sol.slack[:, 1] == 0)  # hard rows never report slack
+
+
+@pytest.mark.parametrize("name", ["daqp", "osqp"])
+def test_warm_start_changes_time_not_solution(name, qps_and_refs):
+    """A solver warm-started along the recorded sequence returns the cold solutions."""
+    qps, refs = qps_and_refs
+    warm = make_solver(name, qps[0].dims, **OPTS[name])
+    for qp, ref in zip(qps, refs):
+        cold = make_solver(name, qp.dims, warm_start=False, **OPTS[name]).solve(qp)
+        hot = warm.solve(qp)
+        assert hot.status == cold.status == QpStatus.SOLVED
+        assert_same(hot, cold)
+        assert_same(hot, ref)
+
+
+def test_daqp_warm_start_is_shifted_active_set(qps_and_refs):
+    qps, _ = qps_and_refs
+    s = make_solver("daqp", qps[0].dims, **OPTS["daqp"])
+    s.solve(qps[0])
+    again = s.solve(qps[1])  # consecutive steps of one closed loop
+    assert again.info["warm"]
+
+
+@pytest.mark.parametrize("name", ["daqp", "osqp"])
+def test_iteration_limit_is_reported_not_raised(name, qps_and_refs):
+    qp = qps_and_refs[0][5]  # soft rows active: needs many iterations
+    sol = make_solver(name, qp.dims, tol=1e-10, max_iter=1, warm_start=False).solve(qp)
+    assert sol.status in (QpStatus.INACCURATE, QpStatus.FAILED)
+
+
+@pytest.mark.parametrize("name", ["daqp", "osqp"])
+def test_infeasible_hard_qp_fails_through_status(name):
+    qp = random_qp(0)
+    qp.lbu[:], qp.ubu[:] = 1.0, -1.0  # empty input box: hard-infeasible
+    sol = make_solver(name, qp.dims, **OPTS[name]).solve(qp)
+    assert sol.status == QpStatus.FAILED
