@@ -23,6 +23,8 @@ import numpy as np
 
 from ..qp import QpStatus, make_solver
 from ..vehicle.params import VehicleParams
+from ..vehicle.nominal import NominalModel
+from .gp_layer import GpLayer, load_gp
 from .condensed import CondensedBuilder
 from .model import NU, NX, Residual, augmented_step
 from .problem import NO_FRONT, MpccProblem
@@ -69,7 +71,11 @@ class StepResult:
     x_pred, u_pred : ndarray (N+1, 7), (N, 3)
         Predicted mean trajectory (to broadcast).
     cov_pred : ndarray (N+1, 7, 7) or None
-        Predicted covariance (filled by the uncertainty layer).
+        Predicted covariance (GP on): Σ_x,t of eq. (8) in the [X … ω] block; entry
+        (s, s) holds σ²_s,ego of eq. (13) (no cross terms: s is the MPCC's virtual state).
+    lane_margin, gap_margin : ndarray (N+1,) or None
+        GP on: lane margin Δ_lat,t [m] applied (max with the context's) and the ego part
+        β σ_s,ego,t [m] of the rear-end margin.
     qp_status : QpStatus
         Worst status of this step's QPs.
     fallback : str
@@ -95,6 +101,8 @@ class StepResult:
     e_l: float
     timings: dict = field(default_factory=dict)
     cov_pred: np.ndarray | None = None
+    lane_margin: np.ndarray | None = None
+    gap_margin: np.ndarray | None = None
 
 
 class MpccController:
@@ -106,11 +114,19 @@ class MpccController:
         This car's nominal parameters.
     cfg : MpccConfig
     residual : callable, optional
-        GP residual-mean builder ``residual(z) -> 3×1 SX`` (eq. 3).
+        GP residual-mean builder ``residual(z) -> 3×1 SX`` (eq. 3). With ``cfg.gp.enabled``
+        the default is the mean of the GP file ``cfg.gp.model`` (eq. 5), and the
+        uncertainty layer (:class:`~platoonmpc.mpc.gp_layer.GpLayer`) tightens the lane
+        and rear-end rows before each QP; with it disabled the controller is nominal.
     """
 
     def __init__(self, params: VehicleParams, cfg: MpccConfig, residual: Residual | None = None):
         self.params, self.cfg = params, cfg
+        self.gp_layer = self.gp_file = None
+        if cfg.gp.enabled:
+            gp, self.gp_file = load_gp(cfg.gp, NominalModel(params, cfg.Ts, cfg.n_sub))
+            self.gp_layer = GpLayer(params, cfg, gp)
+            residual = residual or gp.mean_expr
         self.problem = MpccProblem(params, cfg, residual)
         self.solver = make_solver(cfg.qp.backend, self.problem.dims, tol=cfg.qp.tol,
                                   max_iter=cfg.qp.max_iter)
@@ -171,10 +187,18 @@ class MpccController:
             self._shift()
         s0, e_c, e_l = self._inject(state6, ctx.reference)
         margin = np.zeros(N + 1) if ctx.lane_margin is None else np.asarray(ctx.lane_margin, float)
+        tight, gp_ms = None, 0.0
+        if self.gp_layer is not None:  # eq. (8) along the scheduling trajectory, pre-QP
+            tg = time.perf_counter()
+            tight = self.gp_layer(self.xbar, self.ubar, ctx.reference.frame(self.xbar[:, 6]))
+            margin = np.maximum(margin, tight.lane_margin_m)
+            gp_ms = 1e3 * (time.perf_counter() - tg)
         if ctx.front_s is None:
             s_max = np.full(N + 1, NO_FRONT)
         else:
             sig = np.zeros(N + 1) if ctx.front_sigma is None else np.asarray(ctx.front_sigma, float)
+            if tight is not None:  # σ²_Δs = σ²_s,front + σ²_s,ego (independent)
+                sig = np.hypot(sig, tight.sigma_s)
             s_max = np.asarray(ctx.front_s, float) - (cfg.limits.d_safe_m + cfg.limits.beta * sig)
         xbar, ubar = self.xbar.copy(), self.ubar.copy()
         worst, qp_ms, build_ms, iters, sol = QpStatus.SOLVED, 0.0, 0.0, 0, None
@@ -217,10 +241,17 @@ class MpccController:
             log.info("t=%.2f s: soft constraints active, max slack %.3g", t, slack_max)
         self.u_prev = u.copy()
         timings = {"step_ms": 1e3 * (time.perf_counter() - t_start), "qp_ms": qp_ms,
-                   "build_ms": build_ms, "qp_iter": iters}
+                   "build_ms": build_ms, "qp_iter": iters, "gp_ms": gp_ms}
+        cov = None
+        if tight is not None:
+            cov = np.zeros((N + 1, NX, NX))
+            cov[:, :6, :6], cov[:, 6, 6] = tight.Sigma, tight.sigma_s**2
         return StepResult(command=u[:2].copy(), u=u.copy(), x_pred=self.xbar.copy(),
                           u_pred=self.ubar.copy(), qp_status=QpStatus(worst), fallback=fallback,
-                          slack=slack, slack_max=slack_max, s0=s0, e_c=e_c, e_l=e_l, timings=timings)
+                          slack=slack, slack_max=slack_max, s0=s0, e_c=e_c, e_l=e_l,
+                          timings=timings, cov_pred=cov,
+                          lane_margin=None if tight is None else margin,
+                          gap_margin=None if tight is None else cfg.limits.beta * tight.sigma_s)
 
     def _admissible(self, u: np.ndarray) -> bool:
         p, eps = self.params, 1e-6
