@@ -40,7 +40,9 @@ def test_jacobians_are_eqs_6_7_of_the_gp_corrected_model(setup):
     x, u = ca.SX.sym("x", 6), ca.SX.sym("u", 2)
     g = ca.Function("g", [x, u], [nom.f_disc(x, u) + ca.DM(B_D6) @ gp.mean_expr(ca.vertcat(x[3:], u))])
     jac = ca.Function("jac_g", [x, u], [ca.jacobian(g(x, u), x), ca.jacobian(g(x, u), u)])
-    h = 1e-6
+    # μ_GP = Σ α_m k_m sums large terms of both signs: its round-off (~1e-12) rules out
+    # tiny difference steps
+    h = 1e-4
     for t in (0, 7, CFG.N - 1):
         x0, u0 = xbar[t, :6], ubar[t, :2]
         fd_x = np.column_stack([(np.asarray(g(x0 + h * e, u0)) - np.asarray(g(x0 - h * e, u0))).ravel()
