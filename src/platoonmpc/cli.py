@@ -16,7 +16,7 @@ import sys
 from . import __version__
 from .errors import PlatoonMPCError
 
-COMMAND_MODULES = ("road", "run", "gp")
+COMMAND_MODULES = ("road", "run", "gp", "bench")
 
 
 class _Parser(argparse.ArgumentParser):
