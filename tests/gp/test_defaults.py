@@ -5,8 +5,11 @@ import pytest
 
 from platoonmpc.gp.data import nominal_fingerprint
 from platoonmpc.gp.defaults import (RECIPE_EXCITATION, RECIPE_SEED, RECIPE_TRAIN, build_default,
-                                    default_model_path, default_nominal, load_default)
+                                    collect_default, default_model_path, default_nominal,
+                                    load_default)
 from platoonmpc.gp.files import GPModelError
+from platoonmpc.gp.sparse import SparseGP
+from platoonmpc.gp.train import dataset_digest
 from platoonmpc.vehicle import PAPER_CAR, NominalModel
 
 
@@ -27,17 +30,43 @@ def test_shipped_model_refuses_another_nominal_model():
         load_default(NominalModel(PAPER_CAR, Ts=0.05))
 
 
-def test_recipe_reproduces_the_shipped_model():
-    shipped = load_default()
-    rebuilt = build_default()
-    for name in ("z_mean_", "z_scale_", "inducing_", "signal_var_", "lengthscales_", "noise_var_"):
-        np.testing.assert_allclose(getattr(rebuilt, name), getattr(shipped, name), rtol=1e-6,
-                                   err_msg=name)
+def _probe():
     rng = np.random.default_rng(0)
-    z = np.c_[rng.uniform(5, 35, 200), rng.normal(0, 0.5, 200), rng.normal(0, 0.3, 200),
-              rng.uniform(-1, 1, 200), rng.normal(0, 0.05, 200)]
+    return np.c_[rng.uniform(5, 35, 200), rng.normal(0, 0.5, 200), rng.normal(0, 0.3, 200),
+                 rng.uniform(-1, 1, 200), rng.normal(0, 0.05, 200)]
+
+
+def _assert_same_model(rebuilt, shipped, names):
+    for name in names:
+        np.testing.assert_allclose(getattr(rebuilt, name), getattr(shipped, name), rtol=1e-6,
+                                   atol=1e-9, err_msg=name)
+    z = _probe()
     for a, b in zip(rebuilt.predict(z, return_jacobian=True), shipped.predict(z, return_jacobian=True)):
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-8 * np.abs(b).max())
+
+
+def test_recipe_data_and_posterior_reproduce_the_shipped_model():
+    """The recipe's dataset is the shipped model's, and so is its posterior (fast part)."""
+    shipped = load_default()
+    data = collect_default()
+    assert dataset_digest(data) == shipped.metadata_["dataset_sha256"]
+    rebuilt = SparseGP.load(default_model_path())
+    rebuilt.z_mean_, rebuilt.z_scale_ = data.z.mean(axis=0), np.maximum(data.z.std(axis=0), 1e-6)
+    rebuilt.y_mean_ = data.targets.mean(axis=0)
+    rebuilt.y_scale_ = np.maximum(data.targets.std(axis=0), 1e-9)
+    Zs = (data.z - rebuilt.z_mean_) / rebuilt.z_scale_
+    Ys = (data.targets - rebuilt.y_mean_) / rebuilt.y_scale_
+    post = [rebuilt._posterior(Zs, Ys[:, j], j) for j in range(3)]
+    rebuilt.alpha_, rebuilt.w_ = np.array([p[0] for p in post]), np.array([p[1] for p in post])
+    _assert_same_model(rebuilt, shipped, ("z_mean_", "z_scale_", "y_mean_", "y_scale_"))
+
+
+@pytest.mark.slow
+def test_recipe_reproduces_the_shipped_model():
+    """Full re-run of collect + train (about a minute): every fitted array."""
+    _assert_same_model(build_default(), load_default(),
+                       ("z_mean_", "z_scale_", "inducing_", "signal_var_", "lengthscales_",
+                        "noise_var_", "alpha_"))
 
 
 def test_mean_expression_gives_eqs_6_7_in_the_linearised_predictor():

@@ -11,6 +11,7 @@ from sklearn.gaussian_process import GaussianProcessRegressor
 from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
 
 from platoonmpc.errors import PlatoonMPCError
+from platoonmpc.gp.evidence import neg_log_evidence
 from platoonmpc.gp.files import GPModelError
 from platoonmpc.gp.sparse import SparseGP
 
@@ -69,9 +70,9 @@ def test_inducing_equal_training_points_is_the_exact_gp(small, method):
                                    rtol=1e-3, atol=1e-6 * scale**2)
 
 
-def test_hyperparameters_are_sklearn_marginal_likelihood_optimum(small):
+def test_subset_hyperparameters_are_sklearn_marginal_likelihood_optimum(small):
     Z, Y = small
-    gp = SparseGP(inducing=Z).fit(Z, Y)
+    gp = SparseGP(inducing=Z, n_iter=0).fit(Z, Y)
     Zs = (Z - gp.z_mean_) / gp.z_scale_
     warnings.simplefilter("ignore", ConvergenceWarning)
     for j in range(3):
@@ -82,6 +83,52 @@ def test_hyperparameters_are_sklearn_marginal_likelihood_optimum(small):
         theta = np.log(np.r_[gp.signal_var_[j], gp.lengthscales_[j], gp.noise_var_[j]])
         assert ref.log_marginal_likelihood(theta) == pytest.approx(
             ref.log_marginal_likelihood_value_, rel=1e-9)
+
+
+@pytest.mark.parametrize("method", ["fitc", "dtc"])
+def test_evidence_gradient_matches_finite_differences(method):
+    Z, Y = _data(50, 2)
+    Z = (Z - CENTRE) / SPAN
+    U = np.random.default_rng(4).normal(0, 0.7, (9, 5))
+    theta = np.r_[0.3, np.log([0.6, 1.2, 0.9, 2.0, 1.5]), np.log(0.05)]
+    _, dtheta, dU = neg_log_evidence(theta, U, Z, Y[:, 1], method)
+    f = lambda th, u: neg_log_evidence(th, u, Z, Y[:, 1], method)[0]
+    h = 1e-6
+    fd_theta = [(f(theta + h * e, U) - f(theta - h * e, U)) / (2 * h) for e in np.eye(7)]
+    np.testing.assert_allclose(dtheta, fd_theta, rtol=1e-6, atol=1e-7)
+    fd_U = np.zeros_like(U)
+    for idx in np.ndindex(*U.shape):
+        e = np.zeros_like(U)
+        e[idx] = h
+        fd_U[idx] = (f(theta, U + e) - f(theta, U - e)) / (2 * h)
+    np.testing.assert_allclose(dU, fd_U, rtol=1e-6, atol=1e-7)
+
+
+def test_fitc_evidence_with_all_points_inducing_is_exact_marginal_likelihood(small):
+    Z, Y = small
+    gp = SparseGP(inducing=Z, n_iter=0).fit(Z, Y)
+    Zs, ys = (Z - gp.z_mean_) / gp.z_scale_, (Y[:, 0] - gp.y_mean_[0]) / gp.y_scale_[0]
+    theta = np.log(np.r_[gp.signal_var_[0], gp.lengthscales_[0], gp.noise_var_[0]])
+    kernel = ConstantKernel(1.0) * RBF(np.ones(5)) + WhiteKernel(1.0)
+    ref = GaussianProcessRegressor(kernel, optimizer=None, alpha=0.0).fit(Zs, ys)
+    F = neg_log_evidence(theta, Zs, Zs, ys, "fitc")[0]
+    # only the objective's constant jitter (1e-6 σ²_f on K_uu) separates the two
+    assert F == pytest.approx(-ref.log_marginal_likelihood(theta), rel=1e-4)
+
+
+@pytest.mark.parametrize("method", ["fitc", "dtc"])
+def test_evidence_fit_improves_on_the_subset_optimum(method):
+    Z, Y = _data(400, 1)
+    kw = dict(n_inducing=20, n_hyper=60, method=method, random_state=3)
+    start = SparseGP(n_iter=0, **kw).fit(Z, Y)
+    fitted = SparseGP(n_iter=50, inducing_iter=20, **kw).fit(Z, Y)
+    assert np.all(np.array(fitted.metadata_["neg_log_evidence"])
+                  < np.array(start.metadata_["neg_log_evidence"]))
+    assert not np.allclose(fitted.inducing_, start.inducing_)
+    Zt, _ = _data(500, 11)
+    for gp in (start, fitted):
+        gp.rmse_ = np.sqrt(np.mean((gp.predict(Zt)[0] - _truth(Zt)) ** 2, axis=0))
+    assert np.all(fitted.rmse_ < 1.1 * start.rmse_)
 
 
 def test_sparse_fit_generalises(fitted):

@@ -40,6 +40,10 @@ def register(subparsers) -> None:
     t.add_argument("--method", choices=("fitc", "dtc"), default=RECIPE_TRAIN.method)
     t.add_argument("--n-hyper", type=int, default=RECIPE_TRAIN.n_hyper,
                    help="points for the hyper-parameter fit (default %(default)s)")
+    t.add_argument("--n-iter", type=int, default=RECIPE_TRAIN.n_iter,
+                   help="sparse-evidence iterations per output (default %(default)s)")
+    t.add_argument("--inducing-iter", type=int, default=RECIPE_TRAIN.inducing_iter,
+                   help="joint iterations moving the inducing points (default %(default)s)")
     t.add_argument("--seed", type=int, default=RECIPE_TRAIN.random_state)
     t.set_defaults(func=_train)
 
@@ -60,7 +64,8 @@ def _collect(args: argparse.Namespace) -> int:
 
 def _train(args: argparse.Namespace) -> int:
     cfg = build(TrainConfig, {"n_inducing": args.inducing, "method": args.method,
-                              "n_hyper": args.n_hyper, "random_state": args.seed})
+                              "n_hyper": args.n_hyper, "random_state": args.seed,
+                              "n_iter": args.n_iter, "inducing_iter": args.inducing_iter})
     gp = train(ResidualDataset.load(args.data), cfg)
     path = gp.save(args.out)
     print(f"wrote {cfg.method.upper()} GP with {len(gp.inducing_)} inducing points to {path}")

@@ -10,7 +10,8 @@ a model of the bundled :class:`~platoonmpc.vehicle.DualTrackPlant` (default
 
 i.e. :func:`build_default` with :data:`RECIPE_SEED`, :data:`RECIPE_EXCITATION` and
 :data:`RECIPE_TRAIN` (the CLI defaults); ``tests/gp/test_defaults.py`` re-runs it and
-compares the result with the shipped file.
+compares the result with the shipped file (the dataset by its SHA-256 and the posterior on
+every run; the whole fit, about a minute, under ``pytest -m slow``).
 """
 
 from __future__ import annotations

@@ -6,8 +6,12 @@ exponential ARD kernel
     k_j(a, b) = σ²_f,j exp(−½ Σ_d (a_d − b_d)² / ℓ²_j,d)
 
 on standardised inputs ``(z − z_mean)/z_scale`` and standardised outputs. Hyper-parameters
-(σ²_f, ℓ, noise σ²_n) maximise the exact marginal likelihood of a random training subset
-(scikit-learn's :class:`~sklearn.gaussian_process.GaussianProcessRegressor`, L-BFGS-B).
+(σ²_f, ℓ, noise σ²_n) start at the exact marginal-likelihood optimum of a random training
+subset (scikit-learn's :class:`~sklearn.gaussian_process.GaussianProcessRegressor`) and
+then maximise the evidence of the sparse model itself on all training data (FITC, or the
+VFE bound for DTC; :mod:`platoonmpc.gp.evidence`), optionally together with the inducing
+points. The subset optimum alone is fragile: it fits structure (the actuator-lag part of
+the residual, which z does not see) that M inducing points cannot carry.
 The posterior uses ``M`` inducing points shared by the outputs (k-means centres of the
 standardised inputs, or given ones) with the FITC or DTC/SoR approximation (Quiñonero-
 Candela & Rasmussen, JMLR 2005): with Λ = diag(K_ff − Q_ff) + σ²_n I (FITC) or σ²_n I
@@ -37,7 +41,9 @@ from typing import Any
 import casadi as ca
 import numpy as np
 from scipy.linalg import cho_solve, cholesky, solve_triangular
+from threadpoolctl import threadpool_limits
 
+from .evidence import maximise_evidence
 from .files import GPModelError, read_npz, software_versions, write_npz_atomic
 
 NZ = 5
@@ -51,6 +57,8 @@ VERSION = 1
 # the subset interpolates the actuator-lag part of the residual, which z does not see)
 # could not be represented by the sparse posterior and only makes it overconfident.
 _ELL_MIN = 0.3
+# L-BFGS-B box of θ = [log σ²_f, log ℓ (5), log σ²_n] for the sparse-evidence fit
+_BOUNDS = np.log([(1e-3, 1e3)] + [(_ELL_MIN, 1e3)] * NZ + [(1e-8, 1.0)])
 _JITTERS = (1e-10, 1e-8, 1e-6, 1e-4)  # relative to σ²_f, tried in turn for chol(K_uu)
 
 
@@ -78,6 +86,13 @@ class SparseGP:
         Extra random restarts of the hyper-parameter optimiser.
     random_state : int
         Seed for the subset, k-means and restarts (fits are deterministic given it).
+    n_iter : int
+        L-BFGS-B iterations maximising each output's sparse evidence over all training
+        data from the subset optimum (0 keeps the subset optimum).
+    inducing_iter : int
+        Further L-BFGS-B iterations moving the (k-means) inducing points jointly with
+        all hyper-parameters (0: the inducing points stay at the k-means centres; given
+        ``inducing`` are never moved).
 
     Attributes
     ----------
@@ -92,11 +107,13 @@ class SparseGP:
     alpha_ : ndarray (3, M)
         Mean weights; ``w_`` ndarray (3, M, M) the variance matrix W per output.
     metadata_ : dict
-        Provenance given to :meth:`fit` plus library versions.
+        Provenance given to :meth:`fit`, the final negative log evidence per output
+        (``neg_log_evidence``, nats) and library versions.
     """
 
     def __init__(self, n_inducing: int = 100, inducing=None, method: str = "fitc",
-                 n_hyper: int = 1000, n_restarts: int = 0, random_state: int = 0):
+                 n_hyper: int = 1000, n_restarts: int = 0, random_state: int = 0,
+                 n_iter: int = 100, inducing_iter: int = 0):
         if method not in ("fitc", "dtc"):
             raise ValueError(f"method must be 'fitc' or 'dtc', got {method!r}")
         if inducing is None and not 1 <= int(n_inducing) <= 100:
@@ -107,6 +124,8 @@ class SparseGP:
         self.n_hyper = int(n_hyper)
         self.n_restarts = int(n_restarts)
         self.random_state = int(random_state)
+        self.n_iter = int(n_iter)
+        self.inducing_iter = int(inducing_iter)
 
     # -- learning ----------------------------------------------------------------------
     def fit(self, Z, Y, metadata: dict[str, Any] | None = None) -> "SparseGP":
@@ -132,11 +151,20 @@ class SparseGP:
         self.inducing_ = self._select_inducing(Zs)
         sub = rng.choice(len(Zs), size=min(len(Zs), self.n_hyper), replace=False)
         hyper = [self._fit_hyper(Zs[sub], Ys[sub, j]) for j in range(ND)]
-        self.signal_var_, self.lengthscales_, self.noise_var_ = (np.array(h) for h in zip(*hyper))
+        theta = np.log([np.r_[sf2, ell, sn2] for sf2, ell, sn2 in hyper])
+        # one BLAS thread: threaded reductions round differently from run to run and
+        # L-BFGS-B amplifies that; at M ≤ 100 threads gain little anyway
+        with threadpool_limits(1):
+            theta, self.inducing_, evidence = maximise_evidence(
+                theta, self.inducing_, Zs, Ys, _BOUNDS, self.method, self.n_iter,
+                self.inducing_iter if self.inducing is None else 0)
+        self.signal_var_, self.noise_var_ = np.exp(theta[:, 0]), np.exp(theta[:, -1])
+        self.lengthscales_ = np.exp(theta[:, 1:-1])
         post = [self._posterior(Zs, Ys[:, j], j) for j in range(ND)]
         self.alpha_ = np.array([p[0] for p in post])
         self.w_ = np.array([p[1] for p in post])
-        self.metadata_ = {**(metadata or {}), "n_train": len(Zs), "versions": software_versions()}
+        self.metadata_ = {**(metadata or {}), "n_train": len(Zs),
+                          "neg_log_evidence": evidence.tolist(), "versions": software_versions()}
         return self
 
     def _select_inducing(self, Zs: np.ndarray) -> np.ndarray:
@@ -283,7 +311,8 @@ class SparseGP:
             "metadata": self.metadata_,
             "config": {"n_inducing": len(self.inducing_), "method": self.method,
                        "n_hyper": self.n_hyper, "n_restarts": self.n_restarts,
-                       "random_state": self.random_state},
+                       "random_state": self.random_state, "n_iter": self.n_iter,
+                       "inducing_iter": self.inducing_iter},
         }
         arrays = {name: getattr(self, name + "_") for name in _ARRAYS if name != "w_packed"}
         arrays["w_packed"] = self.w_[:, iu[0], iu[1]]
@@ -328,7 +357,8 @@ class SparseGP:
                                    f"but this controller uses {want!r}")
         cfg = header.get("config", {})
         gp = cls(n_inducing=M, method=header["method"], n_hyper=cfg.get("n_hyper", 1000),
-                 n_restarts=cfg.get("n_restarts", 0), random_state=cfg.get("random_state", 0))
+                 n_restarts=cfg.get("n_restarts", 0), random_state=cfg.get("random_state", 0),
+                 n_iter=cfg.get("n_iter", 0), inducing_iter=cfg.get("inducing_iter", 0))
         for name in _ARRAYS:
             if name != "w_packed":
                 setattr(gp, name + "_", a[name].astype(float))

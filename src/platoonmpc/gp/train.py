@@ -8,6 +8,7 @@ share of residuals inside μ ± 2σ with σ² the predictive variance (GP + lear
 
 from __future__ import annotations
 
+import hashlib
 from typing import Literal
 
 import numpy as np
@@ -26,6 +27,10 @@ class TrainConfig(Frozen):
     method: Literal["fitc", "dtc"] = "fitc"
     n_hyper: int = Field(400, ge=10, le=5000, description="marginal-likelihood subset size")
     n_restarts: int = Field(0, ge=0, le=20)
+    n_iter: int = Field(100, ge=0, le=1000,
+                        description="L-BFGS-B iterations of each output's sparse evidence")
+    inducing_iter: int = Field(50, ge=0, le=1000,
+                               description="joint iterations also moving the inducing points")
     random_state: int = Field(0, ge=0)
 
 
@@ -33,8 +38,17 @@ def train(data: ResidualDataset, config: TrainConfig = TrainConfig()) -> SparseG
     """Fit a :class:`SparseGP` to ``data``; the model records the data's provenance."""
     gp = SparseGP(**config.model_dump())
     meta = {"nominal": data.metadata.get("nominal"), "train_config": config.model_dump(),
-            "dataset": {k: v for k, v in data.metadata.items() if k not in ("nominal", "versions")}}
+            "dataset": {k: v for k, v in data.metadata.items() if k not in ("nominal", "versions")},
+            "dataset_sha256": dataset_digest(data)}
     return gp.fit(data.z, data.targets, metadata=meta)
+
+
+def dataset_digest(data: ResidualDataset) -> str:
+    """SHA-256 of a dataset's regressors and targets (float64), to recognise it later."""
+    h = hashlib.sha256()
+    for arr in (data.z, data.targets):
+        h.update(np.ascontiguousarray(arr, dtype=np.float64).tobytes())
+    return h.hexdigest()
 
 
 def evaluate(gp: SparseGP, data: ResidualDataset) -> dict:
