@@ -3,7 +3,8 @@
 Writes ``config.json`` (full resolved config, seed, versions), ``timeseries.csv``,
 ``metrics.json`` and figures to ``--out`` (default ``runs/<scenario>-<time>``);
 ``--config FILE`` replays a run's ``config.json`` (or a scenario file); ``--gp on|off``
-switches the GP residual model and its tightening (docs/gp.md); with it on, config.json
+switches the GP residual model and its tightening (docs/gp.md); ``--controller nmpc``
+runs the full-NMPC baseline instead of the RTI controller; with the GP on, config.json
 records the model file and its SHA-256 and ``margins.png`` shows the margins.
 """
 
@@ -28,6 +29,8 @@ def register(subparsers) -> None:
     p.add_argument("--seed", type=int, help="override the plant seed")
     p.add_argument("--gp", choices=("on", "off"), help="GP model in the controller (default: "
                    "the scenario's controller.gp.enabled)")
+    p.add_argument("--controller", choices=("rti", "nmpc"), help="rti: SQP/RTI with QPs; nmpc: "
+                   "the NLP solved to convergence (default: the scenario's controller.kind)")
     p.add_argument("--json", action="store_true", help="print metrics.json to stdout")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--no-figures", action="store_true", help="skip the figures")
@@ -50,6 +53,8 @@ def main(args) -> int:
         run = run.replace(scenario={"seed": args.seed})
     if args.gp is not None:
         run = run.replace(controller={"gp": {"enabled": args.gp == "on"}})
+    if args.controller is not None:
+        run = run.replace(controller={"kind": args.controller})
     gp_on = run.controller.gp.enabled
     name = run.scenario.name
     out = Path(args.out) if args.out else Path("runs") / f"{name}-{time.strftime('%Y%m%d-%H%M%S')}"

@@ -97,6 +97,20 @@ class GpSettings(Frozen):
         0.5, description="clamp of 1 − κ e_c in eq. (13)")
 
 
+class NmpcSettings(Frozen):
+    """Full-NMPC baseline (``kind = "nmpc"``, :mod:`platoonmpc.mpc.nmpc`): NLP solver choice.
+
+    ``options`` go verbatim to the CasADi ``nlpsol`` plugin ``solver``.
+    """
+
+    solver: str = Field("ipopt", description="CasADi nlpsol plugin")
+    options: dict[str, str | int | float | bool] = Field(
+        default_factory=lambda: {"tol": 1e-8, "max_iter": 300, "print_level": 0, "sb": "yes"},
+        description="options of the nlpsol plugin")
+    path_spacing_m: Annotated[float, Field(gt=0, le=5)] = Field(
+        0.5, description="knot spacing of the B-spline reference x(s), y(s), Φ(s), κ(s) [m]")
+
+
 class MpccConfig(Frozen):
     """Everything the SQP-MPCC controller of one car needs besides the car and road."""
 
@@ -112,6 +126,9 @@ class MpccConfig(Frozen):
     brake_D: Annotated[float, Field(ge=-1, le=0)] = Field(
         description="D of the safe braking command when the fallback plan is exhausted")
     gp: GpSettings = GpSettings()
+    kind: Literal["rti", "nmpc"] = Field(
+        "rti", description="controller: rti (SQP/RTI with QPs) or nmpc (NLP solved to convergence)")
+    nmpc: NmpcSettings = NmpcSettings()
 
 
 def default_config(**changes) -> MpccConfig:
@@ -122,4 +139,4 @@ def default_config(**changes) -> MpccConfig:
 
 
 __all__ = ["MpccConfig", "Weights", "Limits", "SoftPenalty", "Scaling", "QpSettings",
-           "GpSettings", "default_config", "build"]
+           "GpSettings", "NmpcSettings", "default_config", "build"]

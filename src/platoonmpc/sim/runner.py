@@ -6,6 +6,7 @@ import numpy as np
 from tqdm import tqdm
 
 from ..mpc.controller import Context, MpccController
+from ..mpc.nmpc import NmpcController
 from ..road.files import load_road
 from ..vehicle import PAPER_CAR
 from ..vehicle.plant import DualTrackPlant, NominalPlant
@@ -21,8 +22,14 @@ def make_plant(kind: str, seed: int):
     return DualTrackPlant(seed=seed) if kind == "dual_track" else NominalPlant(PAPER_CAR)
 
 
-def run_single(run: RunConfig, progress: bool = True,
-               horizon_log: dict | None = None) -> tuple[dict[str, np.ndarray], dict]:
+def make_controller(params, cfg):
+    """The controller ``cfg.kind`` selects: ``rti`` (:class:`MpccController`, QPs) or
+    ``nmpc`` (:class:`~platoonmpc.mpc.nmpc.NmpcController`, NLP to convergence)."""
+    return NmpcController(params, cfg) if cfg.kind == "nmpc" else MpccController(params, cfg)
+
+
+def run_single(run: RunConfig, progress: bool = True, horizon_log: dict | None = None,
+               controller=None) -> tuple[dict[str, np.ndarray], dict]:
     """Simulate one scenario; returns the time series (``SERIES``) and controller counters.
 
     The progress reference is a virtual point moving along the lane at the profile's speed
@@ -30,11 +37,12 @@ def run_single(run: RunConfig, progress: bool = True,
     ``tight_*_max_m`` are the largest GP lane margin Δ_lat and ego rear-end margin β σ_s
     over the horizon (0 with the GP off). With the GP on and ``horizon_log`` a dict, it
     receives ``t`` (steps,), ``lane_margin_m`` and ``gap_margin_m`` (steps, N+1).
+    ``controller`` replaces the one of :func:`make_controller` (e.g. an instrumented one).
     """
     sc, cfg = run.scenario, run.controller
     road = load_road(sc.road)
     ref = road.lane_reference(sc.lane)
-    ctrl = MpccController(PAPER_CAR, cfg)
+    ctrl = controller or make_controller(PAPER_CAR, cfg)
     plant = make_plant(sc.plant, sc.seed)
     fr = ref.frame(np.array([sc.s_start]))
     v0 = sc.speed.v0
