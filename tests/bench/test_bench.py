@@ -1,22 +1,53 @@
 """The benchmark runs and reports what the README quotes (no timing assertions)."""
 
+import numpy as np
+import pytest
+
 from platoonmpc.cli import main
-from platoonmpc.sim.bench import bench_backend, format_table
+from platoonmpc.mpc import default_config
+from platoonmpc.road.centerline import Centerline
+from platoonmpc.sim import bench
+from platoonmpc.sim.bench import bench_backend, closed_loop_cost, format_table, run_bench
+
+
+def test_closed_loop_cost_hand_computed():
+    ref = Centerline(np.c_[np.linspace(0, 100, 20), np.zeros(20)], left_width=2.0, right_width=2.0)
+    w = default_config().weights.replace(q_c=2.0, q_l=3.0, q_phi=5.0, q_omega=7.0, q_s=11.0,
+                                         R=(1.0, 10.0, 0.0), S=(10.0, 1000.0, 1.0))
+    log = {"e_c": np.array([0.1, -0.2]), "e_l": np.array([0.0, 0.05]),
+           "phi": np.array([0.01, 2 * np.pi - 0.02]),  # 2π − 0.02 wraps to −0.02
+           "omega": np.array([0.1, 0.0]), "s": np.array([10.0, 12.0]),
+           "s_ref": np.array([10.5, 12.0]), "D": np.array([0.2, 0.3]),
+           "delta": np.array([0.01, -0.01]), "v_theta": np.array([20.0, 21.0])}
+    step0 = 2 * 0.01 + 0 + 5 * 1e-4 + 7 * 0.01 + 11 * 0.25 + 0.04 + 10 * 1e-4
+    step1 = 2 * 0.04 + 3 * 0.0025 + 5 * 4e-4 + 0 + 0 + 0.09 + 10 * 1e-4 \
+        + 10 * 0.01 + 1000 * 4e-4 + 1.0  # Δu = (0.1, −0.02, 1)
+    assert closed_loop_cost(log, ref, w) == pytest.approx(step0 + step1, rel=1e-12)
 
 
 def test_bench_backend_reports_percentiles():
     r = bench_backend("daqp", "single-lap", duration_s=1.5)
-    for key in ("step_ms_median", "step_ms_p99", "qp_ms_median", "qp_ms_p99"):
-        assert r[key] >= 0.0
-    assert r["step_ms"]["max"] >= r["step_ms"]["p99"] >= r["step_ms"]["median"]
-    assert r["qp_failures"] == 0
-    table = format_table({"backends": {"daqp": r}, "note": "n"})
-    assert "daqp" in table
+    assert r["step_ms"]["max"] >= r["step_ms"]["p99"] >= r["step_ms"]["median"] >= 0.0
+    assert r["qp_solver_ms"]["median"] <= r["qp_ms"]["median"]  # inside the wall time
+    assert r["qp_failures"] == 0 and r["closed_loop_cost"] > 0
+
+
+def test_quick_bench_has_the_issue_keys(monkeypatch):
+    monkeypatch.setattr(bench, "QUICK_DURATION_S", 1.0)
+    res = run_bench(quick=True, backends=("daqp", "hpipm"))
+    for b in ("daqp", "hpipm"):
+        for key in ("step_ms_median", "step_ms_p99", "qp_ms_median", "qp_ms_p99"):
+            assert res["backends"][b][key] >= 0.0
+    assert res["backends"]["hpipm"]["qp_solver_ms_median"] is None  # not reported by HPIPM
+    assert res["nmpc_step_ms_median"] > 0.0
+    ratio = res["rti_vs_nmpc_cost_ratio"]
+    assert ratio["worst"] == max(ratio["single-lap"], ratio["single-braking"]) > 0.0
+    table = format_table(res)
+    assert "nmpc (ipopt)" in table and "--quick" in table
 
 
 def test_bench_command_is_registered(capsys):
-    try:
+    with pytest.raises(SystemExit) as err:
         main(["bench", "--help"])
-    except SystemExit as err:
-        assert err.code == 0
+    assert err.value.code == 0
     assert "--quick" in capsys.readouterr().out

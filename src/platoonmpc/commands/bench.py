@@ -1,4 +1,5 @@
-"""``platoonmpc bench``: controller step and QP timing per back-end (see README, Benchmarks)."""
+"""``platoonmpc bench``: RTI step and QP timing per back-end against the IPOPT NMPC baseline,
+and the closed-loop cost ratio RTI/NMPC, on single-lap and single-braking (README, Benchmarks)."""
 
 from __future__ import annotations
 
@@ -6,10 +7,10 @@ import json
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser("bench", help="time the controller per QP back-end",
+    p = subparsers.add_parser("bench", help="time the controller per QP back-end and against the NMPC",
                               description=__doc__)
     p.add_argument("--json", action="store_true", help="print the results as JSON")
-    p.add_argument("--quick", action="store_true", help="30 s of the lap instead of 110 s")
+    p.add_argument("--quick", action="store_true", help="only the first 3 s of each scenario (smoke test)")
     p.set_defaults(func=main)
 
 

@@ -1,63 +1,204 @@
-"""Controller speed benchmark: closed loops per QP back-end, timing percentiles.
+"""Controller benchmark: RTI per QP back-end against the full-NMPC baseline (issue #4).
 
-Shared by ``platoonmpc bench`` and ``benchmarks/bench_controller.py``. Each back-end runs
-the same closed loop (scenario on the dual-track plant) and reports the whole controller
-step, the back-end call (wall, including data transfer) and the QP build, as median /
-p99 / max [ms], plus the contouring RMS [m] of the run.
+Shared by ``platoonmpc bench`` and ``benchmarks/bench_controller.py``. On each scenario
+(``single-lap``, ``single-braking``, dual-track plant) every QP back-end runs the same RTI
+closed loop, and the IPOPT NMPC (:mod:`platoonmpc.mpc.nmpc`) runs it once more. Reported,
+as median / p99 / max [ms] after the first ``WARMUP_STEPS`` steps: the whole controller
+step, the back-end call (wall, including data transfer), the time the back-end itself
+reports (DAQP, OSQP; HPIPM through CasADi reports none) and the QP build; for the NMPC its
+step. Quality: contouring RMS [m] and :func:`closed_loop_cost` of both controllers, whose
+ratio is ``rti_vs_nmpc_cost_ratio``.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from ..sim.runner import run_single
+from ..mpc.settings import Weights
+from ..road.files import load_road
+from ..sim.runner import make_controller, run_single
 from ..sim.scenario import load_run_config, scenario_file
+from ..vehicle import PAPER_CAR
 
 BACKENDS = ("daqp", "hpipm", "osqp")
+SCENARIOS = ("single-lap", "single-braking")
+RTI_REFERENCE = "daqp"  # the default back-end: the RTI run compared with the NMPC
 WARMUP_STEPS = 5  # first steps include one-off setup (solver allocation, caches)
+QUICK_DURATION_S = 3.0
+
+
+def closed_loop_cost(log: dict, reference, weights: Weights) -> float:
+    """Stage cost of eq. (12) summed over a run, on the *measured* trajectory.
+
+    ``Σ_k q_c e_c² + q_l e_l² + q_φ e_φ² + q_ω ω² + q_S (s − s_ref)² + uᵀ R u + Δuᵀ S Δu``
+    with the logged errors of the projection (``e_c``, ``e_l``, progress ``s``), ``e_φ =
+    φ − Φ(s)`` wrapped to (−π, π], the applied ``u = [D, δ, v_θ]`` and ``Δu_k = u_k −
+    u_{k−1}`` (0 at the first step: the input before the run is not logged). No terminal
+    factor: every step of the run counts once.
+    """
+    w = weights
+    e_phi = np.angle(np.exp(1j * (log["phi"] - reference.heading(log["s"]))))
+    u = np.column_stack([log["D"], log["delta"], log["v_theta"]])
+    du = np.diff(u, axis=0, prepend=u[:1])
+    track = (w.q_c * log["e_c"] ** 2 + w.q_l * log["e_l"] ** 2 + w.q_phi * e_phi ** 2
+             + w.q_omega * log["omega"] ** 2 + w.q_s * (log["s"] - log["s_ref"]) ** 2)
+    return float(np.sum(track) + np.sum(u**2 @ np.array(w.R)) + np.sum(du**2 @ np.array(w.S)))
 
 
 def _stats(v: np.ndarray) -> dict:
-    return {"median": float(np.median(v)), "p99": float(np.percentile(v, 99)), "max": float(np.max(v))}
+    v = np.asarray(v, float)
+    if v.size == 0 or np.all(np.isnan(v)):
+        return {"median": None, "p99": None, "max": None}
+    return {"median": float(np.nanmedian(v)), "p99": float(np.nanpercentile(v, 99)),
+            "max": float(np.nanmax(v))}
 
 
-def bench_backend(backend: str, scenario: str, duration_s: float | None) -> dict:
-    """Closed loop of ``scenario`` with QP back-end ``backend``; timing and tracking."""
+class _SolverClock:
+    """A QP back-end that also accumulates the solve time the back-end reports."""
+
+    def __init__(self, solver):
+        self._solver, self.condensed, self.ms = solver, solver.condensed, 0.0
+
+    def solve(self, qp):
+        return self._record(self._solver.solve(qp))
+
+    def solve_condensed(self, c):
+        return self._record(self._solver.solve_condensed(c))
+
+    def _record(self, sol):
+        self.ms += sol.info.get("solver_ms", np.nan)
+        return sol
+
+    def __getattr__(self, name):
+        return getattr(self._solver, name)
+
+
+class _Instrumented:
+    """RTI controller whose back-end-reported QP time is collected per step."""
+
+    def __init__(self, ctrl):
+        self._ctrl, self.clock, self.solver_ms = ctrl, _SolverClock(ctrl.solver), []
+        ctrl.solver = self.clock
+
+    @property
+    def counters(self) -> dict:
+        return self._ctrl.counters
+
+    def step(self, *args):
+        res = self._ctrl.step(*args)
+        self.solver_ms.append(self.clock.ms)
+        self.clock.ms = 0.0
+        return res
+
+
+def _closed_loop(scenario: str, duration_s: float | None, changes: dict):
     run = load_run_config(scenario_file(scenario))
-    changes = {"qp": {"backend": backend, "max_iter": 1000 if backend == "osqp" else 200}}
     run = run.replace(controller=changes)
     if duration_s is not None:
         run = run.replace(scenario={"duration_s": duration_s})
-    log, counters = run_single(run, progress=False)
+    ref = load_road(run.scenario.road).lane_reference(run.scenario.lane)
+    return run, ref
+
+
+def _quality(log: dict, ref, run) -> dict:
+    return {"steps": int(log["t"].size),
+            "contouring_rms_m": float(np.sqrt(np.mean(log["e_c"] ** 2))),
+            "closed_loop_cost": closed_loop_cost(log, ref, run.controller.weights)}
+
+
+def bench_backend(backend: str, scenario: str, duration_s: float | None) -> dict:
+    """RTI closed loop of ``scenario`` with QP back-end ``backend``; timing and quality."""
+    changes = {"kind": "rti", "qp": {"backend": backend, "max_iter": 1000 if backend == "osqp" else 200}}
+    run, ref = _closed_loop(scenario, duration_s, changes)
+    ctrl = _Instrumented(make_controller(PAPER_CAR, run.controller))
+    log, counters = run_single(run, progress=False, controller=ctrl)
     sl = slice(WARMUP_STEPS, None)
-    out = {"scenario": scenario, "steps": int(log["t"].size),
+    out = {"scenario": scenario, **_quality(log, ref, run),
            "step_ms": _stats(log["step_ms"][sl]), "qp_ms": _stats(log["qp_ms"][sl]),
+           "qp_solver_ms": _stats(np.array(ctrl.solver_ms)[sl]),
            "build_ms": _stats(log["build_ms"][sl]),
            "qp_iter_median": float(np.median(log["qp_iter"][sl])),
-           "contouring_rms_m": float(np.sqrt(np.mean(log["e_c"] ** 2))),
-           "qp_failures": int(counters.get("qp_failures", 0))}
-    out.update(step_ms_median=out["step_ms"]["median"], step_ms_p99=out["step_ms"]["p99"],
-               qp_ms_median=out["qp_ms"]["median"], qp_ms_p99=out["qp_ms"]["p99"])
+           "qp_failures": int(counters.get("qp_failures", 0)),
+           "samples": {k: log[k][sl].tolist() for k in ("step_ms", "qp_ms")}}
+    out["samples"]["qp_solver_ms"] = ctrl.solver_ms[WARMUP_STEPS:]
     return out
 
 
-def run_bench(quick: bool = False, backends=BACKENDS) -> dict:
-    """All back-ends on ``single-lap`` (30 s with ``quick``, 110 s otherwise)."""
-    duration = 30.0 if quick else None
-    return {"backends": {b: bench_backend(b, "single-lap", duration) for b in backends},
-            "nmpc_step_ms_median": None, "rti_vs_nmpc_cost_ratio": None,
-            "note": "IPOPT NMPC baseline not implemented yet; wall times on this machine"}
+def bench_nmpc(scenario: str, duration_s: float | None) -> dict:
+    """The full-NMPC baseline on ``scenario``: step time, IPOPT iterations, quality."""
+    run, ref = _closed_loop(scenario, duration_s, {"kind": "nmpc"})
+    log, counters = run_single(run, progress=False)
+    sl = slice(WARMUP_STEPS, None)
+    return {"scenario": scenario, **_quality(log, ref, run), "step_ms": _stats(log["step_ms"][sl]),
+            "nlp_iter_median": float(np.median(log["qp_iter"][sl])),
+            "nlp_failures": int(counters.get("qp_failures", 0)),
+            "samples": {"step_ms": log["step_ms"][sl].tolist()}}
+
+
+def _pooled(runs: list[dict], key: str) -> dict:
+    return _stats(np.concatenate([np.asarray(r["samples"][key], float) for r in runs]))
+
+
+def run_bench(quick: bool = False, backends=BACKENDS, scenarios=SCENARIOS) -> dict:
+    """Every back-end and the NMPC on every scenario (``quick``: the first 3 s of each).
+
+    Top-level per-back-end and NMPC timings pool the steps of all scenarios; the cost
+    ratio is per scenario and ``worst`` (largest).
+    """
+    duration = QUICK_DURATION_S if quick else None
+    per = {}
+    for sc in scenarios:
+        rti = {b: bench_backend(b, sc, duration) for b in backends}
+        nm = bench_nmpc(sc, duration)
+        ref = rti.get(RTI_REFERENCE, next(iter(rti.values())))
+        per[sc] = {"backends": rti, "nmpc": nm,
+                   "rti_vs_nmpc_cost_ratio": ref["closed_loop_cost"] / nm["closed_loop_cost"],
+                   "speedup_vs_nmpc": nm["step_ms"]["median"] / ref["step_ms"]["median"]}
+    out_b = {}
+    for b in backends:
+        runs = [per[sc]["backends"][b] for sc in scenarios]
+        st, qp, solver = (_pooled(runs, k) for k in ("step_ms", "qp_ms", "qp_solver_ms"))
+        out_b[b] = {"step_ms": st, "qp_ms": qp, "qp_solver_ms": solver,
+                    "step_ms_median": st["median"], "step_ms_p99": st["p99"],
+                    "qp_ms_median": qp["median"], "qp_ms_p99": qp["p99"],
+                    "qp_solver_ms_median": solver["median"], "qp_solver_ms_p99": solver["p99"]}
+    nm_step = _pooled([per[sc]["nmpc"] for sc in scenarios], "step_ms")
+    ratios = {sc: per[sc]["rti_vs_nmpc_cost_ratio"] for sc in scenarios}
+    ratios["worst"] = max(ratios.values())
+    for r in per.values():
+        for x in list(r["backends"].values()) + [r["nmpc"]]:
+            x.pop("samples")
+    span = f"first {QUICK_DURATION_S:g} s of each scenario (--quick)" if quick else "full scenarios"
+    return {"backends": out_b, "nmpc_step": nm_step, "nmpc_step_ms_median": nm_step["median"],
+            "rti_vs_nmpc_cost_ratio": ratios,
+            "speedup_vs_nmpc": min(r["speedup_vs_nmpc"] for r in per.values()),
+            "scenarios": per,
+            "note": f"{span}; RTI = {RTI_REFERENCE}; wall times on this machine, first "
+                    f"{WARMUP_STEPS} steps dropped"}
+
+
+def _ms(d: dict) -> str:
+    return " ".join("   n/a" if d[k] is None else f"{d[k]:6.3f}" for k in ("median", "p99", "max"))
 
 
 def format_table(res: dict) -> str:
-    """Plain-text table of :func:`run_bench` results."""
-    lines = [f"{'back-end':10s} {'steps':>5s}  {'step ms med/p99/max':>22s}  "
-             f"{'QP wall ms med/p99/max':>24s}  {'build ms med':>12s}  {'iter':>4s}  {'e_c RMS m':>9s}"]
-    for name, r in res["backends"].items():
-        s, q = r["step_ms"], r["qp_ms"]
-        lines.append(f"{name:10s} {r['steps']:5d}  {s['median']:6.3f} {s['p99']:7.3f} {s['max']:7.3f}  "
-                     f"{q['median']:7.3f} {q['p99']:7.3f} {q['max']:8.3f}  "
-                     f"{r['build_ms']['median']:12.3f}  {r['qp_iter_median']:4.0f}  "
-                     f"{r['contouring_rms_m']:9.4f}")
+    """Plain-text tables of :func:`run_bench` results."""
+    lines = []
+    for sc, r in res["scenarios"].items():
+        lines.append(f"{sc + ':':15s} steps  {'step ms med/p99/max':>20s}  {'QP wall ms':>20s}  "
+                     f"{'QP solver-reported':>20s}  iter  e_c RMS m  closed-loop cost")
+        for name, b in r["backends"].items():
+            lines.append(f"  {name:13s} {b['steps']:5d}  {_ms(b['step_ms'])}  {_ms(b['qp_ms'])}  "
+                         f"{_ms(b['qp_solver_ms'])}  {b['qp_iter_median']:4.0f}  "
+                         f"{b['contouring_rms_m']:9.4f}  {b['closed_loop_cost']:.6g}")
+        n = r["nmpc"]
+        lines.append(f"  {'nmpc (ipopt)':13s} {n['steps']:5d}  {_ms(n['step_ms'])}  {'':20s}  "
+                     f"{'':20s}  {n['nlp_iter_median']:4.0f}  {n['contouring_rms_m']:9.4f}  "
+                     f"{n['closed_loop_cost']:.6g}")
+        lines.append(f"  RTI/NMPC cost ratio {r['rti_vs_nmpc_cost_ratio']:.4f}, NMPC/RTI step "
+                     f"time {r['speedup_vs_nmpc']:.1f}x")
+    lines.append(f"worst cost ratio {res['rti_vs_nmpc_cost_ratio']['worst']:.4f}; smallest "
+                 f"speed-up {res['speedup_vs_nmpc']:.1f}x; NMPC step median "
+                 f"{res['nmpc_step_ms_median']:.2f} ms")
     lines.append(res["note"])
     return "\n".join(lines)
