@@ -92,9 +92,13 @@ class CondensedBuilder:
     def _function(self, problem: MpccProblem, box: np.ndarray) -> ca.Function:
         """SX condensing of the stacked stage outputs ``Y`` given ``P`` and constants ``K``.
 
-        Weights, boxes and scalings enter as data ``K`` so the (large) generated code
-        depends only on the horizon and the block patterns and is compiled once for all
-        configurations that share them.
+        Weights, boxes and scalings enter as data ``K`` so the generated code depends
+        only on the horizon and the block patterns and is compiled once for all
+        configurations that share them. Block recursions keep it O(N² nx² nu): the
+        columns of ``Γ_{t+1}`` are ``A_t Γ_t`` and ``B_t``; the Hessian blocks are
+        ``H_ij = B_iᵀ P_{i+1} Γ_{i+1,j}`` (i ≥ j) with ``P_t = Q_t + A_tᵀ P_{t+1} A_t``
+        and the gradient ``f_j = B_jᵀ p_{j+1}`` with ``p_t = Q_t x̂_t + q_t + A_tᵀ p_{t+1}``
+        (the sums of eq. (12) over the horizon, never forming ``Γᵀ Q Γ``).
         """
         dims, stage = problem.dims, problem.stage
         N, nxi, nu = dims.N, dims.nx, dims.nu
@@ -107,24 +111,40 @@ class CondensedBuilder:
         pat = {k: dims.block_pattern(k) for k in "ABQCD"}
         blk = {k: [_block(Y, pat.get(k), stage.layout, k, t) for t in range(N + 1)]
                for k in ("A", "B", "b", "Q", "q", "C", "D", "lg", "ug")}
-        Gam, xh = ca.SX(nxi, n), ca.SX(nxi, 1)
-        H, f = ca.SX(n, n), ca.SX(n, 1)
-        lb, ub, rows, lo, hi, Gams, xhs = [], [], [], [], [], [], []
+        A, B, Q = blk["A"], blk["B"], blk["Q"]
+        # forward: Γ_t column blocks G[t][j] (j < t) and the free response x̂_t
+        G, xh = [[]], [ca.SX(nxi, 1)]
+        for t in range(N):
+            G.append([ca.sparsify(A[t] @ g) for g in G[t]] + [B[t]])
+            xh.append(A[t] @ xh[t] + blk["b"][t])
+        Gam = [ca.horzcat(*G[t], ca.SX(nxi, n - t * nu)) for t in range(N + 1)]
+        # backward: cost-to-go Hessian P_{t+1} and gradient p_{t+1} of the states
+        Hb = [[None] * N for _ in range(N)]  # lower-triangular blocks H_ij, i >= j
+        f = [None] * N
+        Pt, pt = Q[N], Q[N] @ xh[N] + blk["q"][N]
+        for i in range(N - 1, -1, -1):
+            W = B[i].T @ Pt
+            for j in range(i + 1):
+                Hb[i][j] = W @ G[i + 1][j]
+            Hb[i][i] = Hb[i][i] + ca.diag(R)
+            f[i] = B[i].T @ pt + S2 * P[st.P_W, i]
+            if i > 0:
+                M = A[i].T @ Pt @ A[i]
+                Pt = Q[i] + ca.tril(M) + ca.tril(M, False).T
+                pt = Q[i] @ xh[i] + blk["q"][i] + A[i].T @ pt
+        Hl = ca.blockcat([[Hb[i][j] if j <= i else ca.SX(nu, nu) for j in range(N)] for i in range(N)])
+        lb, ub, rows, lo, hi = [], [], [], [], []
         inf = ca.DM.inf(nb)
         for t in range(N + 1):
-            H += Gam.T @ (blk["Q"][t] @ Gam)
-            f += Gam.T @ (blk["Q"][t] @ xh + blk["q"][t])
-            CG = blk["C"][t] @ Gam
+            CG = blk["C"][t] @ Gam[t]
             if t < N:
                 cols = slice(t * nu, (t + 1) * nu)
                 CG[:, cols] = CG[:, cols] + blk["D"][t]
-                H[cols, cols] = H[cols, cols] + ca.diag(R)
                 dw = P[st.P_W, t]
-                f[cols] = f[cols] + S2 * dw
                 lb.append((du_lb - dw) / T_du)
                 ub.append((du_ub - dw) / T_du)
-            g0 = blk["C"][t] @ xh
-            rows += [CG, Gam[bl, :]]
+            g0 = blk["C"][t] @ xh[t]
+            rows += [CG, Gam[t][bl, :]]
             lo.append(blk["lg"][t] - g0)
             hi.append(blk["ug"][t] - g0)
             if t == 0:  # x_0 is fixed
@@ -132,20 +152,14 @@ class CondensedBuilder:
                 hi.append(inf)
             else:
                 xi = P[st.P_XI, t][bl]
-                lo.append((xi_lb - xi) / T_b - xh[bl])
-                hi.append((xi_ub - xi) / T_b - xh[bl])
-            Gams.append(Gam)
-            xhs.append(xh)
-            if t < N:
-                Gnext = blk["A"][t] @ Gam
-                Gnext[:, cols] = Gnext[:, cols] + blk["B"][t]
-                Gam, xh = ca.sparsify(Gnext), blk["A"][t] @ xh + blk["b"][t]
-        A = ca.vertcat(*rows)
-        self._zero_rows = np.diff(np.asarray(A.T.sparsity().colind())) == 0
-        Hs = ca.tril(H) + ca.tril(H, False).T
+                lo.append((xi_lb - xi) / T_b - xh[t][bl])
+                hi.append((xi_ub - xi) / T_b - xh[t][bl])
+        Arows = ca.vertcat(*rows)
+        self._zero_rows = np.diff(np.asarray(Arows.T.sparsity().colind())) == 0
+        Hs = ca.tril(Hl) + ca.tril(Hl, False).T
         d = ca.densify
-        outs = [d(Hs), d(f), d(ca.vertcat(*lb)), d(ca.vertcat(*ub)), d(A.T), d(ca.vertcat(*lo)),
-                d(ca.vertcat(*hi)), d(ca.vertcat(*Gams).T), d(ca.vertcat(*xhs))]
+        outs = [d(Hs), d(ca.vertcat(*f)), d(ca.vertcat(*lb)), d(ca.vertcat(*ub)), d(Arows.T),
+                d(ca.vertcat(*lo)), d(ca.vertcat(*hi)), d(ca.vertcat(*Gam).T), d(ca.vertcat(*xh))]
         return ca.Function(f"mpcc_condense_N{N}", [Y, P, K], outs)
 
     def build(self, xbar: np.ndarray, ubar: np.ndarray, u_prev: np.ndarray, frame,

@@ -1,8 +1,14 @@
 """DAQP back-end: dual active-set solver on the condensed QP, warm-started by shifting.
 
 The QP is condensed (:mod:`platoonmpc.qp.condensed`; H ≻ 0 as DAQP requires) and handed
-to one persistent ``daqp.Model``: ``setup`` on the first call, ``update`` of all values
-afterwards (no re-allocation). Soft rows use DAQP's own soft constraints with per-row
+to one persistent ``daqp.Model`` in least-distance form: with the reverse-ordered
+Cholesky factor ``H = Lᵀ L`` (``L`` lower triangular, so that a row of stage ``t`` keeps
+its support on the inputs up to ``t``) and ``z = L w`` the QP reads
+``min ½‖z‖² + (L⁻ᵀ f)ᵀ z`` s.t. ``lb ≤ L⁻¹ z ≤ ub``, ``lbA ≤ A L⁻¹ z ≤ ubA`` — the same rows
+with the same bounds, only in other variables. DAQP gets ``H = I``, which it recognises
+as diagonal: its ``update`` then merely scales the rows, instead of refactoring ``H``
+and forming ``A R⁻¹`` itself (LAPACK does the factor here, ≈ 4× faster). ``setup`` on the
+first call, ``update`` of ``f``, the rows and bounds afterwards (no re-allocation). Soft rows use DAQP's own soft constraints with per-row
 weights, which reproduce the exact penalty ``ρ1 σ + ½ ρ2 σ²`` of the sparse form
 (``w = ρ1``, ``rho = 1/ρ2``). Warm start: the active set of the previous solve, moved one
 stage earlier (receding horizon), is the initial working set; should DAQP reject it,
@@ -15,6 +21,7 @@ import time
 
 import daqp
 import numpy as np
+from scipy.linalg import lapack
 
 from .base import QpSolver
 from .condensed import CondensedQp, bounded_states, condense
@@ -22,6 +29,7 @@ from .ocp import OcpDims, OcpQp, QpSolution, QpStatus
 
 _SOFT, _ACTIVE, _LOWER = 8, 1, 2
 _ITERLIMIT = -4
+_NONCONVEX = -5  # DAQP_EXIT_NONCONVEX: H not positive definite
 
 
 class DaqpSolver(QpSolver):
@@ -61,6 +69,9 @@ class DaqpSolver(QpSolver):
     def _buffers(self, c: CondensedQp) -> None:
         n, m = c.n, c.m
         self._bu, self._bl = np.empty(n + m), np.empty(n + m)
+        self._Hrev = np.empty((n, n))
+        self._M = np.empty((n + m, n))  # rows [L⁻¹; A L⁻¹] of the least-distance form
+        self._Linv, self._fz = self._M[:n], np.empty(n)
         sense = np.zeros(n + m, dtype=np.intc)
         sense[n:][c.soft] = _SOFT
         self._sense0 = sense
@@ -78,6 +89,21 @@ class DaqpSolver(QpSolver):
         w[sel] = c.rho1[:, soft].ravel()
         self._model.soft_weights(rho_l=rho, rho_u=rho, w_l=w, w_u=w)
         self._weights = key
+
+    def _least_distance(self, c: CondensedQp) -> bool:
+        """Write ``L⁻¹``, the rows ``[L⁻¹; A L⁻¹]`` and ``L⁻ᵀ f``; False if H is not ≻ 0."""
+        n = c.n
+        self._Hrev[:] = c.H[::-1, ::-1]  # H = J C Cᵀ J with J the reversal: L = J Cᵀ J
+        C, info = lapack.dpotrf(self._Hrev, lower=1, clean=1)
+        if info != 0:
+            return False
+        Cinv, info = lapack.dtrtri(C, lower=1)
+        if info != 0:
+            return False
+        self._Linv[:] = Cinv.T[::-1, ::-1]
+        np.matmul(c.A, self._Linv, out=self._M[n:])
+        np.matmul(c.f, self._Linv, out=self._fz)
+        return True
 
     def _sense(self) -> np.ndarray:
         if not self.warm_start or self._lam is None:
@@ -104,18 +130,21 @@ class DaqpSolver(QpSolver):
         warm = not first and self.warm_start and self._lam is not None
         sense = self._sense() if warm else self._sense0
         t1 = time.perf_counter()
-        if first:
+        if not self._least_distance(c):
+            flag = _NONCONVEX
+        elif first:
             self._model = daqp.Model()
             self._model.settings = {"iter_limit": self.max_iter, "primal_tol": self.tol, "eps_prox": 0.0}
-            flag, _ = self._model.setup(c.H, c.f, c.A, bu, bl, sense)
+            flag, _ = self._model.setup(np.eye(n), self._fz, self._M, bu, bl, sense)
         else:
-            flag = self._model.update(H=c.H, f=c.f, A=c.A, bupper=bu, blower=bl, sense=sense)
+            flag = self._model.update(f=self._fz, A=self._M, bupper=bu, blower=bl, sense=sense)
         if flag >= 0:
             self._set_weights(c)
-            w, _, exitflag, info = self._model.solve()
+            z, _, exitflag, info = self._model.solve()
             if warm and exitflag < 0 and exitflag != _ITERLIMIT:  # rejected warm start
                 self._model.update(sense=self._sense0)
-                w, _, exitflag, info = self._model.solve()
+                z, _, exitflag, info = self._model.solve()
+            w = self._Linv @ z
         else:
             w, exitflag, info = np.full(n, np.nan), flag, {"iterations": -1, "solve_time": 0.0}
         t2 = time.perf_counter()
