@@ -42,7 +42,8 @@ def test_eval_json_reports_per_output_metrics(files, capsys):
     test = ResidualDataset.load(files / "test.npz")
     np.testing.assert_allclose(m["rmse_nominal"], np.sqrt(np.mean(test.targets**2, axis=0)))
     assert min(m["rmse_reduction"]) > 0.2          # even this small GP helps on new data
-    assert SparseGP.load(files / "model.npz").inducing_.shape == (25, 5)
+    assert m["regressor"] == "lagged"                # the default
+    assert SparseGP.load(files / "model.npz").inducing_.shape == (25, 7)
 
 
 def test_bad_files_are_one_line_errors(files, tmp_path, capsys):

@@ -23,6 +23,7 @@ def test_shipped_model_is_small_and_records_its_recipe():
     assert meta["train_config"] == RECIPE_TRAIN.model_dump()
     assert meta["dataset"]["seed"] == RECIPE_SEED
     assert meta["dataset"]["excitation"] == RECIPE_EXCITATION.model_dump(mode="json")
+    assert gp.regressor == RECIPE_TRAIN.regressor == "lagged"
 
 
 def test_shipped_model_refuses_another_nominal_model():
@@ -32,8 +33,9 @@ def test_shipped_model_refuses_another_nominal_model():
 
 def _probe():
     rng = np.random.default_rng(0)
+    u = np.c_[rng.uniform(-1, 1, 200), rng.normal(0, 0.05, 200)]
     return np.c_[rng.uniform(5, 35, 200), rng.normal(0, 0.5, 200), rng.normal(0, 0.3, 200),
-                 rng.uniform(-1, 1, 200), rng.normal(0, 0.05, 200)]
+                 u, u + rng.normal(0, 0.05, (200, 2))]
 
 
 def _assert_same_model(rebuilt, shipped, names):
@@ -51,10 +53,11 @@ def test_recipe_data_and_posterior_reproduce_the_shipped_model():
     data = collect_default()
     assert dataset_digest(data) == shipped.metadata_["dataset_sha256"]
     rebuilt = SparseGP.load(default_model_path())
-    rebuilt.z_mean_, rebuilt.z_scale_ = data.z.mean(axis=0), np.maximum(data.z.std(axis=0), 1e-6)
+    z = data.regressors(rebuilt.regressor)
+    rebuilt.z_mean_, rebuilt.z_scale_ = z.mean(axis=0), np.maximum(z.std(axis=0), 1e-6)
     rebuilt.y_mean_ = data.targets.mean(axis=0)
     rebuilt.y_scale_ = np.maximum(data.targets.std(axis=0), 1e-9)
-    Zs = (data.z - rebuilt.z_mean_) / rebuilt.z_scale_
+    Zs = (z - rebuilt.z_mean_) / rebuilt.z_scale_
     Ys = (data.targets - rebuilt.y_mean_) / rebuilt.y_scale_
     post = [rebuilt._posterior(Zs, Ys[:, j], j) for j in range(3)]
     rebuilt.alpha_, rebuilt.w_ = np.array([p[0] for p in post]), np.array([p[1] for p in post])
@@ -75,13 +78,13 @@ def test_mean_expression_gives_eqs_6_7_in_the_linearised_predictor():
     from platoonmpc.gp.data import B_D
 
     gp, nom = load_default(), default_nominal()
-    x, u = ca.SX.sym("x", 6), ca.SX.sym("u", 2)
-    xn = nom.f_disc(x, u) + ca.DM(B_D) @ gp.mean_expr(ca.vertcat(x[3:6], u))   # eq. (5)
-    f = ca.Function("g", [x, u], [ca.jacobian(xn, x), ca.jacobian(xn, u)])
-    x0, u0 = np.array([3.0, -1.0, 0.4, 22.0, 0.3, 0.1]), np.array([0.2, 0.02])
-    Ax, Au = (np.asarray(m) for m in f(x0, u0))
+    x, u, p = ca.SX.sym("x", 6), ca.SX.sym("u", 2), ca.SX.sym("p", 2)
+    xn = nom.f_disc(x, u) + ca.DM(B_D) @ gp.mean_expr(ca.vertcat(x[3:6], u, p))   # eq. (5)
+    f = ca.Function("g", [x, u, p], [ca.jacobian(xn, x), ca.jacobian(xn, u), ca.jacobian(xn, p)])
+    x0, u0, p0 = np.array([3.0, -1.0, 0.4, 22.0, 0.3, 0.1]), np.array([0.2, 0.02]), [0.1, 0.01]
+    Ax, Au, Ap = (np.asarray(m) for m in f(x0, u0, p0))
     _, A, B = (np.asarray(m) for m in nom.f_disc_jac(x0, u0))
-    J = gp.predict(np.r_[x0[3:6], u0], return_jacobian=True)[2][0]
-    np.testing.assert_allclose(Ax, A + B_D @ J @ np.vstack([B_D.T, np.zeros((2, 6))]), atol=1e-10)
-    np.testing.assert_allclose(Au, B + B_D @ J @ np.vstack([np.zeros((3, 2)), np.eye(2)]),
-                               atol=1e-10)
+    J = gp.predict(np.r_[x0[3:6], u0, p0], return_jacobian=True)[2][0]
+    np.testing.assert_allclose(Ax, A + B_D @ J[:, :3] @ B_D.T, atol=1e-10)
+    np.testing.assert_allclose(Au, B + B_D @ J[:, 3:5], atol=1e-10)
+    np.testing.assert_allclose(Ap, B_D @ J[:, 5:], atol=1e-12)

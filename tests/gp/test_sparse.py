@@ -221,10 +221,40 @@ def test_corrupt_missing_and_mismatched_files(fitted, tmp_path):
     assert issubclass(GPModelError, PlatoonMPCError)
 
 
+def test_version_1_files_load_as_paper_models(fitted, tmp_path):
+    good = fitted.save(tmp_path / "good.npz")
+    old = _rewrite(good, tmp_path / "old.npz", header={"version": 1, "regressor": None})
+    gp = SparseGP.load(old)
+    assert gp.regressor == "paper" and gp.input_names == ("vx", "vy", "omega", "D", "delta")
+    np.testing.assert_array_equal(gp.predict(_data(5, 3)[0])[0], fitted.predict(_data(5, 3)[0])[0])
+
+
+def test_lagged_models_take_seven_inputs(tmp_path):
+    rng = np.random.default_rng(2)
+    Z = rng.normal(size=(200, 7))
+    Y = np.c_[np.sin(Z[:, 0]), Z[:, 3] - Z[:, 5], Z[:, 4] - Z[:, 6]]   # lag-like outputs
+    gp = SparseGP(n_inducing=20, n_hyper=100, n_iter=10, regressor="lagged").fit(Z, Y)
+    assert gp.inducing_.shape == (20, 7) and gp.lengthscales_.shape == (3, 7)
+    with pytest.raises(ValueError, match="'lagged' regressor"):
+        gp.predict(Z[:, :5])
+    with pytest.raises(ValueError, match="7×1"):
+        gp.mean_expr(ca.SX.sym("z", 5))
+    with pytest.raises(ValueError, match=r"\(n, 7\)"):
+        SparseGP(regressor="lagged").fit(Z[:, :5], Y)
+    back = SparseGP.load(gp.save(tmp_path / "lag.npz"))
+    assert back.regressor == "lagged"
+    np.testing.assert_array_equal(back.predict(Z[:5])[0], gp.predict(Z[:5])[0])
+    bad = _rewrite(tmp_path / "lag.npz", tmp_path / "bad.npz", header={"regressor": "paper"})
+    with pytest.raises(GPModelError, match="'paper' regressor"):
+        SparseGP.load(bad)
+
+
 def test_configuration_is_validated():
     with pytest.raises(ValueError, match="n_inducing"):
         SparseGP(n_inducing=101)
     with pytest.raises(ValueError, match="method"):
         SparseGP(method="vfe")
+    with pytest.raises(ValueError, match="regressor"):
+        SparseGP(regressor="future")
     with pytest.raises(RuntimeError, match="not fitted"):
         SparseGP().predict(np.zeros(5))

@@ -10,7 +10,8 @@ import pytest
 from platoonmpc.mpc.controller import Context, MpccController
 from platoonmpc.mpc.gp_layer import B_D6, GpLayer, load_gp
 from platoonmpc.mpc.settings import default_config
-from platoonmpc.mpc.uncertainty import lane_slab, lqr_gain, progress_std, rotate_gain
+from platoonmpc.mpc.uncertainty import (CovariancePropagator, lane_slab, lqr_gain,
+                                        progress_std, rotate_gain)
 from platoonmpc.road.files import load_road
 from platoonmpc.vehicle import PAPER_CAR, NominalModel
 
@@ -30,37 +31,52 @@ def setup():
         res = ctrl.step(x, k * CFG.Ts, Context(reference=ref, s_ref=760 + 25 * (k * CFG.Ts + horizon)))
         x = np.asarray(nom.f_disc(x, res.command)).ravel()
     xbar, ubar = ctrl.xbar.copy(), ctrl.ubar.copy()
-    tight = ctrl.gp_layer(xbar, ubar, ref.frame(xbar[:, 6]))
-    return ctrl, ref, nom, xbar, ubar, tight
+    u_prev = ubar[0] + np.array([0.05, -0.01, 0.0])     # a command change at stage 0
+    tight = ctrl.gp_layer(xbar, ubar, ref.frame(xbar[:, 6]), u_prev)
+    return ctrl, ref, nom, xbar, ubar, u_prev, tight
+
+
+def _prev_inputs(ubar, u_prev):
+    """u_prev,t of every stage: the applied command, then the plan shifted by one."""
+    return np.vstack([u_prev, ubar[:-1]])[:, :2]
+
+
+def test_the_shipped_gp_takes_the_lagged_regressor(setup):
+    ctrl, *_ = setup
+    assert ctrl.gp_layer.gp.regressor == "lagged" and ctrl.gp_layer.lagged
+    with pytest.raises(ValueError, match="u_prev"):
+        ctrl.gp_layer(ctrl.xbar, ctrl.ubar, None)
 
 
 def test_jacobians_are_eqs_6_7_of_the_gp_corrected_model(setup):
-    ctrl, _, nom, xbar, ubar, tight = setup
+    ctrl, _, nom, xbar, ubar, u_prev, tight = setup
     gp = ctrl.gp_layer.gp
-    x, u = ca.SX.sym("x", 6), ca.SX.sym("u", 2)
-    g = ca.Function("g", [x, u], [nom.f_disc(x, u) + ca.DM(B_D6) @ gp.mean_expr(ca.vertcat(x[3:], u))])
-    jac = ca.Function("jac_g", [x, u], [ca.jacobian(g(x, u), x), ca.jacobian(g(x, u), u)])
+    x, u, p = ca.SX.sym("x", 6), ca.SX.sym("u", 2), ca.SX.sym("p", 2)
+    xn = nom.f_disc(x, u) + ca.DM(B_D6) @ gp.mean_expr(ca.vertcat(x[3:], u, p))   # eq. (5)
+    g = ca.Function("g", [ca.vertcat(x, u, p)], [xn])
+    jac = ca.Function("jac_g", [x, u, p], [ca.jacobian(xn, x), ca.jacobian(xn, u),
+                                           ca.jacobian(xn, p)])
+    prev = _prev_inputs(ubar, u_prev)
     # μ_GP = Σ α_m k_m sums large terms of both signs: its round-off (~1e-12) rules out
     # tiny difference steps
     h = 1e-4
     for t in (0, 7, CFG.N - 1):
-        x0, u0 = xbar[t, :6], ubar[t, :2]
-        fd_x = np.column_stack([(np.asarray(g(x0 + h * e, u0)) - np.asarray(g(x0 - h * e, u0))).ravel()
-                                / (2 * h) for e in np.eye(6)])
-        fd_u = np.column_stack([(np.asarray(g(x0, u0 + h * e)) - np.asarray(g(x0, u0 - h * e))).ravel()
-                                / (2 * h) for e in np.eye(2)])
+        v0 = np.r_[xbar[t, :6], ubar[t, :2], prev[t]]
+        fd = np.column_stack([(np.asarray(g(v0 + h * e)) - np.asarray(g(v0 - h * e))).ravel()
+                              / (2 * h) for e in np.eye(10)])
         # the layer's closed-form J against AD of mean_expr (exact) and finite differences
-        ad_x, ad_u = (np.asarray(m) for m in jac(x0, u0))
-        np.testing.assert_allclose(tight.A_x[t], ad_x, rtol=1e-9, atol=1e-12)
-        np.testing.assert_allclose(tight.A_u[t], ad_u, rtol=1e-9, atol=1e-12)
-        np.testing.assert_allclose(tight.A_x[t], fd_x, rtol=1e-4, atol=1e-6)
-        np.testing.assert_allclose(tight.A_u[t], fd_u, rtol=1e-4, atol=1e-6)
+        ad = [np.asarray(m) for m in jac(v0[:6], v0[6:8], v0[8:])]
+        for got, want, cols in zip((tight.A_x[t], tight.A_u[t], tight.A_p[t]), ad,
+                                   (slice(0, 6), slice(6, 8), slice(8, 10))):
+            np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12)
+            np.testing.assert_allclose(got, fd[:, cols], rtol=1e-4, atol=1e-6)
+    assert np.abs(tight.A_p).max() > 1e-3      # the lag matters: x⁺ sees u_prev
 
 
 def test_variance_and_gain_per_stage(setup):
-    ctrl, _, _, xbar, ubar, tight = setup
+    ctrl, _, _, xbar, ubar, u_prev, tight = setup
     layer, gp = ctrl.gp_layer, ctrl.gp_layer.gp
-    z = np.column_stack([xbar[:-1, 3:6], ubar[:, :2]])
+    z = np.column_stack([xbar[:-1, 3:6], ubar[:, :2], _prev_inputs(ubar, u_prev)])
     _, var = gp.predict(z)
     np.testing.assert_allclose(tight.var_d, var + gp.noise_var_ * gp.y_scale_**2, rtol=1e-6,
                                atol=1e-7 * float(np.max(gp.signal_var_ * gp.y_scale_**2)))
@@ -72,30 +88,50 @@ def test_variance_and_gain_per_stage(setup):
     _, A, B = nom.f_disc_jac([0, 0, 0, 25.0, 0, 0], [D, 0])
     K0 = lqr_gain(np.asarray(A), np.asarray(B), np.diag([q[0], q[0], *q[1:]]), np.diag(r))
     ref = load_road("gra_a90").lane_reference(1)
-    got = lay(xbar, ubar, ref.frame(xbar[:, 6])).K
+    got = lay(xbar, ubar, ref.frame(xbar[:, 6]), u_prev).K
     np.testing.assert_allclose(got, rotate_gain(K0, xbar[:-1, 2]), rtol=1e-9, atol=1e-12)
     assert layer.K_grid.shape == (len(CFG.gp.lqr_speeds_mps), 2, 6)
 
 
 def test_covariance_matches_monte_carlo_of_the_linearised_closed_loop(setup):
+    """Sample the deviations of x and of the previous command through the lagged model."""
     *_, tight = setup
     rng = np.random.default_rng(0)
     n = 40000
     S0 = np.diag(np.square(CFG.gp.initial_std))
-    np.testing.assert_allclose(tight.Sigma[0], S0, atol=1e-15)
+    np.testing.assert_allclose(tight.Sigma_xi[0], np.pad(S0, (0, 2)), atol=1e-15)
+    np.testing.assert_array_equal(tight.Sigma, tight.Sigma_xi[:, :6, :6])
     dx = rng.multivariate_normal(np.zeros(6), S0, size=n)
+    dp = np.zeros((n, 2))                                          # u_prev,0 is known
     for t in range(CFG.N):
         du = -dx @ tight.K[t].T                                    # u = ū − K (x − x̄)
         w = rng.standard_normal((n, 3)) * np.sqrt(tight.var_d[t])
-        dx = dx @ tight.A_x[t].T + du @ tight.A_u[t].T + w @ B_D6.T
+        dx = dx @ tight.A_x[t].T + du @ tight.A_u[t].T + dp @ tight.A_p[t].T + w @ B_D6.T
+        dp = du                                                    # u_prev,t+1 = u_t
         if t in (4, CFG.N - 1):
-            emp, S = np.cov(dx.T), tight.Sigma[t + 1]
+            emp, S = np.cov(np.hstack([dx, dp]).T), tight.Sigma_xi[t + 1]
             scale = np.sqrt(np.outer(np.diag(S), np.diag(S)))
             assert np.max(np.abs(emp - S) / scale) < 0.03      # ≈ 5 sampling std at n = 4e4
 
 
+def test_augmented_recursion_is_eq_8_of_the_augmented_linear_system(setup):
+    """Against the generic eq. (8) propagator on ξ = [x; u_prev] with input u and gain [K 0]."""
+    *_, tight = setup
+    N, z = CFG.N, np.zeros
+    Ahat = np.block([[tight.A_x, tight.A_p], [z((N, 2, 6)), z((N, 2, 2))]])
+    Bhat = np.concatenate([tight.A_u, np.broadcast_to(np.eye(2), (N, 2, 2))], axis=1)
+    Khat = np.concatenate([tight.K, z((N, 2, 2))], axis=2)
+    Bd = np.vstack([B_D6, z((2, 3))])
+    S = CovariancePropagator(N, 8, 2)(Ahat, Bhat, Khat, Bd, tight.var_d, z(3),
+                                      tight.Sigma_xi[0])
+    np.testing.assert_allclose(tight.Sigma_xi, S, rtol=1e-9, atol=1e-14)
+    # u_prev,t+1 = ū_t − K_t δx_t: its block is K Σ_x Kᵀ
+    KSK = tight.K @ tight.Sigma[:-1] @ np.swapaxes(tight.K, 1, 2)
+    np.testing.assert_allclose(tight.Sigma_xi[1:, 6:, 6:], KSK, rtol=1e-9, atol=1e-14)
+
+
 def test_margins_equal_the_numpy_formulas_along_the_horizon(setup):
-    _, ref, _, xbar, _, tight = setup
+    _, ref, _, xbar, _, _, tight = setup
     fr = ref.frame(xbar[:, 6])
     Sxy = tight.Sigma[:, :2, :2]
     gs = CFG.gp
@@ -117,11 +153,13 @@ def test_tightening_hand_computed(sig_y, kappa, e_c, lane_want, den):
     f = GpLayer._propagation(gs, N)
     Ax = np.tile(np.eye(6).ravel(order="F")[:, None], (1, N))
     F = np.tile(np.array([[5, 1.8, 5, -1.8, 5, 0, 0, kappa, 5, e_c]]).T, (1, N + 1))
-    S, lane, sig_s = f(Ax, np.zeros((12, N)), np.zeros((12, N)), 0.01 * np.ones((3, N)), F)
+    S, lane, sig_s = f(Ax, np.zeros((12, N)), np.zeros((12, N)), np.zeros((12, N)),
+                       0.01 * np.ones((3, N)), F)
     np.testing.assert_allclose(np.asarray(lane).ravel(), lane_want, rtol=1e-12)
     np.testing.assert_allclose(np.asarray(sig_s).ravel(), sig_x / den, rtol=1e-12)
-    S_N = np.asarray(S)[:, -1].reshape(6, 6, order="F")
-    np.testing.assert_allclose(np.diag(S_N), [sig_x**2, sig_y**2, 0, 0.03, 0.03, 0.03], atol=1e-15)
+    S_N = np.asarray(S)[:, -1].reshape(8, 8, order="F")
+    np.testing.assert_allclose(np.diag(S_N), [sig_x**2, sig_y**2, 0, 0.03, 0.03, 0.03, 0, 0],
+                               atol=1e-15)
 
 
 def test_model_file_is_found_by_path_and_checked(tmp_path):

@@ -25,11 +25,19 @@ def fd(f, x, h=1e-6):
     return np.stack(cols, axis=-1)
 
 
-@pytest.fixture(scope="module")
-def setup():
+def lagged_residual(z):
+    """A smooth stand-in for a GP on the lagged regressor: it sees D_prev and δ_prev."""
+    return ca.vertcat(0.3 * (z[3] - z[5]) * z[0] / 20, 2.0 * ca.sin(z[4] - z[6]) + 0.01 * z[1],
+                      0.5 * (z[4] - z[6]) * z[0] / 20 + 0.02 * z[2] * z[5])
+
+
+lagged_residual.regressor = "lagged"
+
+
+def _setup(residual=None):
     th = np.linspace(0, np.pi / 2, 40)
     ref = Centerline(np.c_[250 * np.sin(th), 250 * (1 - np.cos(th))], left_width=1.8, right_width=1.8)
-    prob = MpccProblem(PAPER_CAR, CFG)
+    prob = MpccProblem(PAPER_CAR, CFG, residual)
     rng = np.random.default_rng(3)
     N = CFG.N
     s = 40.0 + 2.3 * np.arange(N + 1)
@@ -44,9 +52,19 @@ def setup():
     return ref, prob, qp, x, u, u_prev, fr
 
 
-def test_dynamics_blocks_match_finite_differences(setup):
-    _, prob, qp, x, u, u_prev, _ = setup
-    g = augmented_step(PAPER_CAR, CFG.Ts, CFG.n_sub)
+@pytest.fixture(scope="module")
+def setup():
+    return _setup()
+
+
+@pytest.mark.parametrize("residual", [None, lagged_residual], ids=["nominal", "lagged-residual"])
+def test_dynamics_blocks_match_finite_differences(setup, residual):
+    """A lagged residual makes x⁺ depend on u_prev itself, not only through u = u_prev + Δu."""
+    _, prob, qp, x, u, u_prev, _ = setup if residual is None else _setup(residual)
+    g0 = augmented_step(PAPER_CAR, CFG.Ts, CFG.n_sub, residual)
+
+    def g(x_, u_, up_):
+        return g0(x_, u_) if residual is None else g0(x_, u_, up_)
     T, Tw = prob.T_xi, prob.T_du
     uext = np.vstack([u_prev, u])
     for t in range(CFG.N):
@@ -56,14 +74,14 @@ def test_dynamics_blocks_match_finite_differences(setup):
         dw = uext[t + 1] - uext[t]
 
         def step_xi(z):
-            return np.r_[np.asarray(g(z[:7], z[7:] + dw)).ravel(), z[7:] + dw]
+            return np.r_[np.asarray(g(z[:7], z[7:] + dw, z[7:])).ravel(), z[7:] + dw]
 
         def step_w(w):
-            return np.r_[np.asarray(g(x[t], uext[t] + w)).ravel(), uext[t] + w]
+            return np.r_[np.asarray(g(x[t], uext[t] + w, uext[t])).ravel(), uext[t] + w]
 
         np.testing.assert_allclose(A, fd(step_xi, xi), rtol=1e-5, atol=1e-6)
         np.testing.assert_allclose(B, fd(step_w, dw), rtol=1e-5, atol=1e-6)
-        defect = np.asarray(g(x[t], uext[t + 1])).ravel() - x[t + 1]
+        defect = np.asarray(g(x[t], uext[t + 1], uext[t])).ravel() - x[t + 1]
         np.testing.assert_allclose(T[:7] * qp.b[t][:7], defect, atol=1e-9)
 
 

@@ -11,7 +11,7 @@ import argparse
 import json
 
 from ..config import build
-from ..gp.data import ResidualDataset
+from ..gp.data import REGRESSORS, ResidualDataset
 from ..gp.defaults import RECIPE_EXCITATION, RECIPE_SEED, RECIPE_TRAIN, collect_default, \
     default_model_path
 from ..gp.excitation import ExcitationConfig
@@ -45,6 +45,9 @@ def register(subparsers) -> None:
     t.add_argument("--inducing-iter", type=int, default=RECIPE_TRAIN.inducing_iter,
                    help="joint iterations moving the inducing points (default %(default)s)")
     t.add_argument("--seed", type=int, default=RECIPE_TRAIN.random_state)
+    t.add_argument("--regressor", choices=sorted(REGRESSORS), default=RECIPE_TRAIN.regressor,
+                   help="GP input: 'paper' = eq. (4), 'lagged' = eq. (4) + previous command "
+                        "(default %(default)s)")
     t.set_defaults(func=_train)
 
     e = sub.add_parser("eval", help="held-out RMSE (nominal vs GP) and 2-sigma coverage")
@@ -65,10 +68,12 @@ def _collect(args: argparse.Namespace) -> int:
 def _train(args: argparse.Namespace) -> int:
     cfg = build(TrainConfig, {"n_inducing": args.inducing, "method": args.method,
                               "n_hyper": args.n_hyper, "random_state": args.seed,
-                              "n_iter": args.n_iter, "inducing_iter": args.inducing_iter})
+                              "n_iter": args.n_iter, "inducing_iter": args.inducing_iter,
+                              "regressor": args.regressor})
     gp = train(ResidualDataset.load(args.data), cfg)
     path = gp.save(args.out)
-    print(f"wrote {cfg.method.upper()} GP with {len(gp.inducing_)} inducing points to {path}")
+    print(f"wrote {cfg.method.upper()} GP ({gp.regressor} regressor, {len(gp.inducing_)} "
+          f"inducing points) to {path}")
     return 0
 
 
@@ -78,7 +83,8 @@ def _eval(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(metrics, indent=2))
         return 0
-    print(f"{len(metrics['outputs'])} outputs, {metrics['n']} held-out transitions")
+    print(f"{len(metrics['outputs'])} outputs, {metrics['n']} held-out transitions, "
+          f"{metrics['regressor']} regressor")
     for i, name in enumerate(metrics["outputs"]):
         print(f"  {name:8s} rmse nominal {metrics['rmse_nominal'][i]:.4g}  "
               f"gp {metrics['rmse_gp'][i]:.4g}  reduction {metrics['rmse_reduction'][i]:6.1%}  "

@@ -6,7 +6,7 @@ a model of the bundled :class:`~platoonmpc.vehicle.DualTrackPlant` (default
 ``NominalModel(PAPER_CAR, Ts=0.1)``. It is made by exactly
 
     platoonmpc gp collect --seed 0 --out data.npz
-    platoonmpc gp train data.npz --out default_gp.npz
+    platoonmpc gp train data.npz --out default_gp.npz        # regressor "lagged"
 
 i.e. :func:`build_default` with :data:`RECIPE_SEED`, :data:`RECIPE_EXCITATION` and
 :data:`RECIPE_TRAIN` (the CLI defaults); ``tests/gp/test_defaults.py`` re-runs it and

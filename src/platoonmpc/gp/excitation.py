@@ -17,7 +17,9 @@ envelope (v_x < ``v_abort`` or |v_y| > ``slip_abort`` v_x: spinning) and a new o
 until ``duration_s`` of data are collected. Each segment also draws a command-rate
 limit, a random share of the nominal rate limits: the plant's actuator lags make the
 residual depend on the command rate, which z of eq. (4) does not contain, so the data
-must span slow (closed-loop-like) and fast (emergency) command changes.
+must span slow (closed-loop-like) and fast (emergency) command changes. Each transition
+records the command of the step before (u_prev; zero at an episode's start, where the
+plant's actuators are reset to zero) for the ``"lagged"`` regressor.
 """
 
 from __future__ import annotations
@@ -84,8 +86,9 @@ def collect(make_plant: Callable[[int], Plant], model: NominalModel,
     while remaining > 0:
         ep_seed = int(rng.integers(2**31))
         n = min(remaining, int(round(config.episode_s / model.Ts)))
-        x, u, xn = _episode(make_plant(ep_seed), model, config, n, np.random.default_rng(ep_seed))
-        parts.append(ResidualDataset.from_transitions(model, x, u, xn))
+        x, u, up, xn = _episode(make_plant(ep_seed), model, config, n,
+                                np.random.default_rng(ep_seed))
+        parts.append(ResidualDataset.from_transitions(model, x, u, xn, u_prev=up))
         remaining -= len(x)
     data = ResidualDataset.concat(parts)
     data.metadata = {"nominal": data.metadata["nominal"], "versions": data.metadata["versions"],
@@ -100,8 +103,8 @@ def _episode(plant: Plant, model: NominalModel, cfg: ExcitationConfig, n_steps: 
     Ts = model.Ts
     v0 = rng.uniform(cfg.v_min, cfg.v_max)
     plant.reset(np.array([0.0, 0.0, 0.0, v0, 0.0, 0.0]))
-    u = np.zeros(2)
-    xs, us, xns = [], [], []
+    u = np.zeros(2)          # = the plant's actuator state after reset
+    xs, us, ups, xns = [], [], [], []
     x = plant.state
     k = 0
     while k < n_steps:
@@ -109,6 +112,7 @@ def _episode(plant: Plant, model: NominalModel, cfg: ExcitationConfig, n_steps: 
         dD, dd = seg.rate * p.D_rate_max * Ts, seg.rate * p.delta_rate_max * Ts
         for i in range(max(1, int(round(rng.uniform(*cfg.segment_s) / Ts)))):
             D_cmd, d_cmd = seg.command(i * Ts, x, cfg, p)
+            ups.append(u)
             u = np.array([np.clip(D_cmd, u[0] - dD, u[0] + dD),
                           np.clip(d_cmd, u[1] - dd, u[1] + dd)])
             u = np.clip(u, [p.D_min, -p.delta_max], [p.D_max, p.delta_max])
@@ -119,8 +123,8 @@ def _episode(plant: Plant, model: NominalModel, cfg: ExcitationConfig, n_steps: 
             x = x_next
             k += 1
             if x[3] < cfg.v_abort or abs(x[4]) > cfg.slip_abort * x[3] or k >= n_steps:
-                return np.array(xs), np.array(us), np.array(xns)
-    return np.array(xs), np.array(us), np.array(xns)
+                return np.array(xs), np.array(us), np.array(ups), np.array(xns)
+    return np.array(xs), np.array(us), np.array(ups), np.array(xns)
 
 
 class _Segment:

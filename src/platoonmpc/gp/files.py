@@ -67,7 +67,8 @@ def write_npz_atomic(path: str | Path, header: dict[str, Any], arrays: dict[str,
 
 
 def read_npz(
-    path: str | Path, fmt: str, version: int, required: dict[str, int], error: type[Exception]
+    path: str | Path, fmt: str, version: int | tuple[int, ...], required: dict[str, int],
+    error: type[Exception], hint: dict[int, str] | None = None,
 ) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     """Read an archive written by :func:`write_npz_atomic` and check its envelope.
 
@@ -75,12 +76,14 @@ def read_npz(
     ----------
     path : path-like
         The ``.npz`` file.
-    fmt, version : str, int
-        Expected ``header["format"]`` and ``header["version"]``.
+    fmt, version : str, int or tuple of int
+        Expected ``header["format"]`` and the supported ``header["version"]`` value(s).
     required : dict
         Array name -> number of dimensions; each must be present, numeric and finite.
     error : exception class
         Raised (with the file name and the problem) on any failure.
+    hint : dict, optional
+        Unsupported version -> what to do about it (appended to the error).
     """
     path = Path(path)
     try:
@@ -99,9 +102,12 @@ def read_npz(
     if not isinstance(header, dict) or header.get("format") != fmt:
         got = header.get("format") if isinstance(header, dict) else type(header).__name__
         raise error(f"{path}: header format is {got!r}, expected {fmt!r}")
-    if header.get("version") != version:
-        raise error(f"{path}: {fmt} version {header.get('version')!r} is not supported "
-                    f"(this platoonmpc reads version {version})")
+    versions = (version,) if isinstance(version, int) else tuple(version)
+    got = header.get("version")
+    if got not in versions:
+        extra = (hint or {}).get(got)
+        raise error(f"{path}: {fmt} version {got!r} is not supported (this platoonmpc reads "
+                    f"version {' or '.join(map(str, versions))})" + (f"; {extra}" if extra else ""))
     for name, ndim in required.items():
         if name not in data:
             raise error(f"{path}: array '{name}' is missing")

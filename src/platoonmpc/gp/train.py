@@ -32,6 +32,8 @@ class TrainConfig(Frozen):
     inducing_iter: int = Field(50, ge=0, le=1000,
                                description="joint iterations also moving the inducing points")
     random_state: int = Field(0, ge=0)
+    regressor: Literal["paper", "lagged"] = Field(
+        "lagged", description="GP input: eq. (4)'s z, or z plus the previous command")
 
 
 def train(data: ResidualDataset, config: TrainConfig = TrainConfig()) -> SparseGP:
@@ -40,13 +42,13 @@ def train(data: ResidualDataset, config: TrainConfig = TrainConfig()) -> SparseG
     meta = {"nominal": data.metadata.get("nominal"), "train_config": config.model_dump(),
             "dataset": {k: v for k, v in data.metadata.items() if k not in ("nominal", "versions")},
             "dataset_sha256": dataset_digest(data)}
-    return gp.fit(data.z, data.targets, metadata=meta)
+    return gp.fit(data.regressors(gp.regressor), data.targets, metadata=meta)
 
 
 def dataset_digest(data: ResidualDataset) -> str:
-    """SHA-256 of a dataset's regressors and targets (float64), to recognise it later."""
+    """SHA-256 of a dataset's transitions and targets (float64), to recognise it later."""
     h = hashlib.sha256()
-    for arr in (data.z, data.targets):
+    for arr in (data.x, data.u, data.u_prev, data.x_next, data.targets):
         h.update(np.ascontiguousarray(arr, dtype=np.float64).tobytes())
     return h.hexdigest()
 
@@ -59,7 +61,7 @@ def evaluate(gp: SparseGP, data: ResidualDataset) -> dict:
     dict
         ``rmse_nominal``, ``rmse_gp`` [m/s, m/s, rad/s per step], ``rmse_reduction``
         (1 − rmse_gp/rmse_nominal), ``coverage_2sigma`` (share of |y − μ| ≤ 2σ), each a
-        list of 3 floats, plus ``outputs`` and ``n``.
+        list of 3 floats, plus ``outputs``, ``n`` and ``regressor``.
 
     Raises
     ------
@@ -70,12 +72,12 @@ def evaluate(gp: SparseGP, data: ResidualDataset) -> dict:
     if want != got:
         raise GPModelError(f"model was trained for nominal model {got}, but the data's "
                            f"residuals are relative to {want}")
-    mean, var = gp.predict(data.z, include_noise=True)
+    mean, var = gp.predict(data.regressors(gp.regressor), include_noise=True)
     err = data.targets - mean
     rmse_nom = np.sqrt(np.mean(data.targets**2, axis=0))
     rmse_gp = np.sqrt(np.mean(err**2, axis=0))
     cover = np.mean(np.abs(err) <= 2.0 * np.sqrt(var), axis=0)
-    return {"outputs": list(OUTPUT_NAMES), "n": len(data),
+    return {"outputs": list(OUTPUT_NAMES), "n": len(data), "regressor": gp.regressor,
             "rmse_nominal": rmse_nom.tolist(), "rmse_gp": rmse_gp.tolist(),
             "rmse_reduction": (1.0 - rmse_gp / rmse_nom).tolist(),
             "coverage_2sigma": cover.tolist()}

@@ -26,7 +26,7 @@ from ..vehicle.params import VehicleParams
 from ..vehicle.nominal import NominalModel
 from .gp_layer import GpLayer, load_gp
 from .condensed import CondensedBuilder
-from .model import NU, NX, Residual, augmented_step
+from .model import NU, NX, Residual, augmented_step, residual_kind
 from .problem import NO_FRONT, MpccProblem
 from .settings import MpccConfig
 
@@ -114,7 +114,8 @@ class MpccController:
         This car's nominal parameters.
     cfg : MpccConfig
     residual : callable, optional
-        GP residual-mean builder ``residual(z) -> 3×1 SX`` (eq. 3). With ``cfg.gp.enabled``
+        GP residual-mean builder ``residual(z) -> 3×1 SX`` (eq. 3; its z per
+        :func:`~platoonmpc.mpc.model.residual_kind`). With ``cfg.gp.enabled``
         the default is the mean of the GP file ``cfg.gp.model`` (eq. 5), and the
         uncertainty layer (:class:`~platoonmpc.mpc.gp_layer.GpLayer`) tightens the lane
         and rear-end rows before each QP; with it disabled the controller is nominal.
@@ -133,6 +134,7 @@ class MpccController:
         # condensed back-ends get their QP straight from compiled code (fast path)
         self.condenser = CondensedBuilder(self.problem) if self.solver.condensed else None
         self._g = augmented_step(params, cfg.Ts, cfg.n_sub, residual)
+        self._lagged = residual_kind(residual) == "lagged"  # g also takes u_prev
         self.xbar: np.ndarray | None = None
         self.ubar = np.zeros((cfg.N, NU))
         self.u_prev = np.zeros(NU)
@@ -159,7 +161,8 @@ class MpccController:
     def _shift(self) -> None:
         self.xbar[:-1] = self.xbar[1:]
         self.ubar[:-1] = self.ubar[1:]
-        self.xbar[-1] = np.asarray(self._g(self.xbar[-2], self.ubar[-1])).ravel()
+        args = (self.xbar[-2], self.ubar[-1]) + ((self.ubar[-2],) if self._lagged else ())
+        self.xbar[-1] = np.asarray(self._g(*args)).ravel()
 
     def _inject(self, state6: np.ndarray, reference) -> tuple[float, float, float]:
         fr = reference.project(np.asarray(state6[:2])[None, :], s_guess=np.array([self.xbar[0, 6]]))
@@ -190,7 +193,8 @@ class MpccController:
         tight, gp_ms = None, 0.0
         if self.gp_layer is not None:  # eq. (8) along the scheduling trajectory, pre-QP
             tg = time.perf_counter()
-            tight = self.gp_layer(self.xbar, self.ubar, ctx.reference.frame(self.xbar[:, 6]))
+            tight = self.gp_layer(self.xbar, self.ubar, ctx.reference.frame(self.xbar[:, 6]),
+                                  self.u_prev)
             margin = np.maximum(margin, tight.lane_margin_m)
             gp_ms = 1e3 * (time.perf_counter() - tg)
         if ctx.front_s is None:

@@ -3,11 +3,20 @@
 Along the scheduling trajectory (x̄_t, ū_t) — the shifted plan, before the QP, as in the
 paper — :class:`GpLayer` computes
 
-1. the Jacobians of the GP-corrected predictor (5), A_x,t = ∂f_nom/∂x + B_d J_t [B_dᵀ 0]
-   and A_u,t = ∂f_nom/∂u + B_d J_t [0 I] (eqs. 6–7), from the trained GP's CasADi mean
-   (:meth:`SparseGP.mean_expr`), and the closed loop A_cl,t = A_x,t − A_u,t K_t;
-2. the GP latent variance Σ_d^GP(z̄_t), z̄_t = [v̄_x, v̄_y, ω̄, D̄, δ̄] (eq. 4);
-3. Σ_x,t+1 = A_cl,t Σ_x,t A_cl,tᵀ + B_d (Σ_d^GP(z̄_t) + Σ_ν) B_dᵀ (eq. 8, closed form);
+1. the Jacobians of the GP-corrected predictor (5), A_x,t = ∂f_nom/∂x + B_d J_t S_x,
+   A_u,t = ∂f_nom/∂u + B_d J_t S_u (eqs. 6–7) and, for the ``"lagged"`` regressor,
+   A_p,t = B_d J_t S_p (J_t = ∂μ_GP/∂z in closed form, S_· selecting z's entries);
+2. the GP latent variance Σ_d^GP(z̄_t) at the regressor z̄_t of the model's kind;
+3. the covariance (eq. 8) of the augmented deviation ξ = [x − x̄; u_prev − ū_prev]
+   (the OCP state of :mod:`~platoonmpc.mpc.stage` without the virtual s, v_θ): with the
+   ancillary law u_t = ū_t − K_t (x_t − x̄_t) and u_prev,t+1 = u_t,
+
+       ξ_t+1 = A_cl,t ξ_t + [B_d; 0] w_t,   A_cl,t = [[A_x,t − A_u,t K_t, A_p,t], [−K_t, 0]],
+       Σ_ξ,t+1 = A_cl,t Σ_ξ,t A_cl,tᵀ + [B_d; 0] (Σ_d^GP(z̄_t) + Σ_ν) [B_d; 0]ᵀ,
+
+   so the u_prev block is K_t Σ_x,t K_tᵀ and its cross term −K_t Σ_x,t (docs/gp.md);
+   Σ_ξ,0 = blkdiag(Σ_0, 0) (the last command is known). With the paper's z, A_p = 0 and
+   the x block is exactly eq. (8): Σ_x,t+1 = (A_x − A_u K) Σ_x (A_x − A_u K)ᵀ + B_d Σ_d B_dᵀ;
 4. the lane margin Δ_lat,t = min(β_lane σ_n,t, Δ_lat^max) [m] (III-B 2; the QP builder
    takes metres, its slab rows are normalised) and the ego progress standard deviation
    σ_s,t of eq. (13) with the denominator clamped (III-B 3).
@@ -25,7 +34,7 @@ between those designs and rotated to the heading ψ̄_t, K_t = K(v̄_x) T(ψ̄_t
 (:func:`~platoonmpc.mpc.uncertainty.rotate_gain`).
 
 **Cost.** Two compiled calls and one batched matrix product per step: (i) a CasADi map
-over the stages giving A_cl,t and the GP kernel vectors k_u(z̄_t); (ii) the quadratic forms
+over the stages giving A_x, A_u, A_p, K and the GP kernel vectors k_u(z̄_t); (ii) the quadratic forms
 k_uᵀ W k_u of the latent variance in NumPy — a dense (N × M)(M × M) product per output is
 BLAS work, which CasADi's generated scalar code runs ~20× slower; (iii) a compiled call for
 the recursion (8) and the margins.
@@ -45,12 +54,15 @@ from ..gp.data import nominal_fingerprint
 from ..gp.defaults import default_model_path
 from ..gp.files import GPModelError
 from ..gp.sparse import SparseGP
+from ..gp.symbolic import jacobian_expr, kernel_vectors
 from ..vehicle.nominal import NominalModel, dynamics_expr, rk4_expr
 from ..vehicle.params import VehicleParams
+from .model import regressor
 from .settings import GpSettings, MpccConfig
 from .uncertainty import lqr_gain
 
 NV, NI, ND = 6, 2, 3  # vehicle states, physical inputs, GP outputs
+NA = NV + NI          # augmented deviation ξ = [x − x̄; u_prev − ū_prev]
 B_D6 = np.vstack([np.zeros((3, 3)), np.eye(3)])
 
 
@@ -60,7 +72,8 @@ class Tightening(NamedTuple):
     Attributes
     ----------
     Sigma : ndarray (N+1, 6, 6)
-        Predicted covariance Σ_x,t of [X, Y, ψ, v_x, v_y, ω] (eq. 8).
+        Predicted covariance Σ_x,t of [X, Y, ψ, v_x, v_y, ω] (eq. 8): the x block of
+        ``Sigma_xi``.
     lane_margin_m : ndarray (N+1,)
         Δ_lat,t [m] (III-B 2).
     sigma_s : ndarray (N+1,)
@@ -69,6 +82,10 @@ class Tightening(NamedTuple):
         Σ_d^GP(z̄_t) + Σ_ν (diagonal), (m/s)², (m/s)², (rad/s)² per step.
     A_x, A_u, K : ndarray (N, 6, 6), (N, 6, 2), (N, 2, 6)
         GP-corrected Jacobians (6)–(7) and the ancillary gains at t = 0 … N−1.
+    A_p : ndarray (N, 6, 2)
+        ∂x⁺/∂u_prev = B_d J_t S_p (zero for the paper's regressor).
+    Sigma_xi : ndarray (N+1, 8, 8)
+        Covariance of the augmented deviation [x − x̄; u_prev − ū_prev] (module notes).
     """
 
     Sigma: np.ndarray
@@ -78,6 +95,8 @@ class Tightening(NamedTuple):
     A_x: np.ndarray
     A_u: np.ndarray
     K: np.ndarray
+    A_p: np.ndarray
+    Sigma_xi: np.ndarray
 
 
 def model_file(gs: GpSettings) -> dict[str, str]:
@@ -122,28 +141,6 @@ def lqr_schedule(params: VehicleParams, cfg: MpccConfig) -> np.ndarray:
     return np.array(gains)
 
 
-def _gp_jacobian(gp: SparseGP, z):
-    """J = ∂μ_GP/∂z (3×5, SX) in closed form, and the kernel vectors k_u,j(z) (M each).
-
-    ∂μ_j/∂z = −(y_scale,j / z_scale) ⊙ (z_s Σ_m α_jm k_jm − Uᵀ(α_j ⊙ k_j)) / ℓ²_j,
-    z_s the standardised input; sharing k_j with the variance and skipping the mean (the QP
-    model carries it) makes this a few times cheaper than differentiating ``mean_expr``.
-    """
-    zs = (z - ca.DM(gp.z_mean_)) / ca.DM(gp.z_scale_)
-    U = ca.DM(gp.inducing_)
-    M = gp.inducing_.shape[0]
-    rows, kvec = [], []
-    for j in range(ND):
-        ell2 = ca.DM(gp.lengthscales_[j] ** 2)
-        d = (ca.repmat(zs.T, M, 1) - U) / ca.repmat(ca.DM(gp.lengthscales_[j]).T, M, 1)
-        k = gp.signal_var_[j] * ca.exp(-0.5 * ca.sum2(d * d))
-        ak = k * ca.DM(gp.alpha_[j])
-        grad = (zs * ca.sum1(ak) - U.T @ ak) / ell2
-        rows.append((-gp.y_scale_[j] * grad / ca.DM(gp.z_scale_)).T)
-        kvec.append(k)
-    return ca.vertcat(*rows), kvec
-
-
 def _scheduled_gain(K_grid: np.ndarray, speeds, v, psi):
     """K_t = K(v) T(ψ)ᵀ: piecewise-linear in v (clamped to the grid), rotated to ψ (SX)."""
     vs = np.asarray(speeds, float)
@@ -184,37 +181,43 @@ class GpLayer:
             self.var_nu = gp.noise_var_ * gp.y_scale_**2
         else:
             self.var_nu = np.asarray(gs.process_noise_std, float) ** 2
-        x, u = ca.SX.sym("x", 7), ca.SX.sym("u", 3)
-        z = ca.vertcat(x[3], x[4], x[5], u[0], u[1])
+        x, u, up = ca.SX.sym("x", 7), ca.SX.sym("u", 3), ca.SX.sym("u_prev", 3)
+        self.lagged = gp.regressor == "lagged"
+        z = regressor(x, u, up, gp.regressor)
         f = rk4_expr(lambda a, b: dynamics_expr(params, a, b), x[:NV], u[:NI], cfg.Ts, cfg.n_sub)
-        J, kvec = _gp_jacobian(gp, z)
-        Bd = ca.DM(B_D6)
-        A_x = ca.jacobian(f, x[:NV]) + Bd @ J[:, :3] @ Bd.T          # eq. (6)
-        A_u = ca.jacobian(f, u[:NI]) + Bd @ J[:, 3:]                 # eq. (7)
+        kvec, zs = kernel_vectors(gp, z)
+        BJ = ca.DM(B_D6) @ jacobian_expr(gp, z, kvec, zs)     # B_d J_t, columns of z
+        A_x = ca.jacobian(f, x[:NV]) + BJ[:, :3] @ ca.DM(B_D6).T   # eq. (6)
+        A_u = ca.jacobian(f, u[:NI]) + BJ[:, 3:5]                  # eq. (7)
+        A_p = BJ[:, 5:] if self.lagged else ca.SX.zeros(NV, NI)
         K = _scheduled_gain(self.K_grid, gs.lqr_speeds_mps, x[3], x[2])
-        lin = ca.Function("gp_lin", [ca.vertcat(x, u)],
-                          [ca.vertcat(ca.vec(A_x), ca.vec(A_u), ca.vec(K), *kvec)])
-        self._lin = _Buffered(compiled(lin.map(N)), [(N, 10)])
+        lin = ca.Function("gp_lin", [ca.vertcat(x, u, up)],
+                          [ca.vertcat(ca.vec(A_x), ca.vec(A_u), ca.vec(A_p), ca.vec(K), *kvec)])
+        self._lin = _Buffered(compiled(lin.map(N)), [(N, 13)])
         self._M = gp.inducing_.shape[0]
         # (iii) recursion (8) and margins at every node
         self._prop = _Buffered(compiled(self._propagation(gs, N)),
-                               [(N, NV * NV), (N, NV * NI), (N, NI * NV), (N, ND), (N + 1, 10)])
-        self._P = np.zeros((N, 10))
+                               [(N, NV * NV), (N, NV * NI), (N, NV * NI), (N, NI * NV), (N, ND),
+                                (N + 1, 10)])
+        self._P = np.zeros((N, 13))
 
     @staticmethod
     def _propagation(gs: GpSettings, N: int) -> ca.Function:
         Ax, Au = ca.SX.sym("Ax", NV * NV, N), ca.SX.sym("Au", NV * NI, N)
-        K = ca.SX.sym("K", NI * NV, N)
+        Ap, K = ca.SX.sym("Ap", NV * NI, N), ca.SX.sym("K", NI * NV, N)
         var = ca.SX.sym("var", ND, N)
         F = ca.SX.sym("F", 10, N + 1)        # p_L (2), p_R (2), r (2), Φ, κ, p̄ (2)
-        Bd = ca.DM(B_D6)
-        S = ca.DM(np.diag(np.square(gs.initial_std)))
+        Bd = ca.DM(np.vstack([B_D6, np.zeros((NI, ND))]))
+        S = ca.DM(np.diag(np.r_[np.square(gs.initial_std), 0.0, 0.0]))
         sig, lane, sig_s = [], [], []
         for t in range(N + 1):
             if t > 0:
-                A = (ca.reshape(Ax[:, t - 1], NV, NV)
-                     - ca.reshape(Au[:, t - 1], NV, NI) @ ca.reshape(K[:, t - 1], NI, NV))
-                S = A @ S @ A.T + Bd @ ca.diag(var[:, t - 1]) @ Bd.T      # eq. (8)
+                Kt = ca.reshape(K[:, t - 1], NI, NV)
+                A = ca.vertcat(ca.horzcat(ca.reshape(Ax[:, t - 1], NV, NV)
+                                          - ca.reshape(Au[:, t - 1], NV, NI) @ Kt,
+                                          ca.reshape(Ap[:, t - 1], NV, NI)),
+                               ca.horzcat(-Kt, ca.SX.zeros(NI, NI)))
+                S = A @ S @ A.T + Bd @ ca.diag(var[:, t - 1]) @ Bd.T      # eq. (8), augmented
             f = F[:, t]
             d = f[2:4] - f[0:2]
             width = ca.norm_2(d)
@@ -228,10 +231,11 @@ class GpLayer:
             den = ca.fmax(1 - f[7] * e_c, gs.min_denominator)
             sig_s.append(ca.sqrt(ca.fmax(ca.bilin(S[:2, :2], tau, tau), 0.0)) / den)  # (13)
             sig.append(ca.vec(S))
-        return ca.Function(f"gp_prop_{N}", [Ax, Au, K, var, F],
+        return ca.Function(f"gp_prop_{N}", [Ax, Au, Ap, K, var, F],
                            [ca.horzcat(*sig), ca.horzcat(*lane), ca.horzcat(*sig_s)])
 
-    def __call__(self, xbar: np.ndarray, ubar: np.ndarray, frame) -> Tightening:
+    def __call__(self, xbar: np.ndarray, ubar: np.ndarray, frame,
+                 u_prev: np.ndarray | None = None) -> Tightening:
         """Covariances and margins along the scheduling trajectory (one step; not re-entrant).
 
         Parameters
@@ -242,25 +246,34 @@ class GpLayer:
             Scheduling inputs ``[D, δ, v_θ]``.
         frame : PathFrame
             Road frame at ``xbar[:, 6]`` (border points, position, heading, curvature).
+        u_prev : ndarray (3,), optional
+            The input applied over the last step (ξ_0's u_prev); needed by a ``"lagged"``
+            GP, whose stage t sees u_prev,t = ū_t−1.
         """
         N, gp = self.N, self.gp
         P = self._P
-        P[:, :7], P[:, 7:] = xbar[:N], ubar
+        P[:, :7], P[:, 7:10] = xbar[:N], ubar
+        if self.lagged:
+            if u_prev is None:
+                raise ValueError("a GP with the 'lagged' regressor needs u_prev")
+            P[0, 10:], P[1:, 10:] = u_prev, ubar[:-1]
         (out,) = self._lin(P)
-        i1, i2, i3 = NV * NV, NV * NV + NV * NI, NV * NV + 2 * NV * NI
-        A_x, A_u, K = out[:, :i1], out[:, i1:i2], out[:, i2:i3]
-        kv = out[:, i3:].reshape(N, ND, self._M).transpose(1, 0, 2)
+        i = np.cumsum([0, NV * NV, NV * NI, NV * NI, NI * NV])
+        A_x, A_u, A_p, K = (out[:, i[k]:i[k + 1]] for k in range(4))
+        kv = out[:, i[4]:].reshape(N, ND, self._M).transpose(1, 0, 2)
         quad = np.einsum("jnm,jnm->jn", kv @ gp.w_, kv)
         var_d = (gp.y_scale_[:, None] ** 2 * np.maximum(gp.signal_var_[:, None] - quad, 0.0)).T
         var_d += self.var_nu
         Fm = np.column_stack([frame.p_left, frame.p_right, frame.xy, frame.heading, frame.kappa,
                               xbar[:, :2]])
-        S, lane, sig_s = self._prop(A_x, A_u, K, var_d, Fm)
+        S, lane, sig_s = self._prop(A_x, A_u, A_p, K, var_d, Fm)
 
         def mat(a, r, c):  # column-major stage blocks -> (N, r, c)
             return a.reshape(-1, c, r).transpose(0, 2, 1).copy()
-        return Tightening(mat(S, NV, NV), lane.ravel().copy(), sig_s.ravel().copy(), var_d,
-                          mat(A_x, NV, NV), mat(A_u, NV, NI), mat(K, NI, NV))
+        S_xi = mat(S, NA, NA)
+        return Tightening(S_xi[:, :NV, :NV].copy(), lane.ravel().copy(), sig_s.ravel().copy(),
+                          var_d, mat(A_x, NV, NV), mat(A_u, NV, NI), mat(K, NI, NV),
+                          mat(A_p, NV, NI), S_xi)
 
 
 class _Buffered:

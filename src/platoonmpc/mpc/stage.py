@@ -76,7 +76,8 @@ class StageData:
     params : VehicleParams
     cfg : MpccConfig
     residual : callable, optional
-        GP residual-mean builder ``residual(z) -> 3×1 SX`` (eq. 3); None = nominal.
+        GP residual-mean builder ``residual(z) -> 3×1 SX`` (eq. 3; z of
+        :func:`~platoonmpc.mpc.model.residual_kind`, u_prev from ξ); None = nominal.
 
     Attributes
     ----------
@@ -101,15 +102,17 @@ class StageData:
         Txi, Tdu = ca.diag(Tx), ca.diag(Tw)
         # symbolic step variables for the Jacobians (evaluated at zero step)
         dxi, ddw = ca.SX.sym("dxi", NXI), ca.SX.sym("ddw", NU)
-        xs, us = x + dxi[:NX], up + dxi[NX:] + dw + ddw
+        xs, xs_prev = x + dxi[:NX], up + dxi[NX:]
+        us = xs_prev + dw + ddw
 
         def at0(e):
             return ca.substitute(e, ca.vertcat(dxi, ddw), ca.DM.zeros(NXI + NU))
 
-        # dynamics, step form: δx⁺ = A δx + B δu + (g(x̄, ū) − x̄⁺), u = u_prev + Δu
-        g = augmented_step_expr(params, xs, us, cfg.Ts, cfg.n_sub, residual)
-        Jx, Ju = ca.jacobian(g, dxi[:NX]), ca.jacobian(g, ddw)
-        A_hat = ca.vertcat(ca.horzcat(Jx, Ju), ca.horzcat(ca.SX.zeros(NU, NX), ca.SX.eye(NU)))
+        # dynamics, step form: δx⁺ = A δξ + B δΔu + (g(x̄, ū) − x̄⁺), u = u_prev + Δu; a
+        # "lagged" residual also sees u_prev directly, so ∂g/∂u_prev ≠ ∂g/∂u
+        g = augmented_step_expr(params, xs, us, cfg.Ts, cfg.n_sub, residual, xs_prev)
+        Jxi, Ju = ca.jacobian(g, dxi), ca.jacobian(g, ddw)
+        A_hat = ca.vertcat(Jxi, ca.horzcat(ca.SX.zeros(NU, NX), ca.SX.eye(NU)))
         B_hat = ca.vertcat(Ju, ca.SX.eye(NU))
         b_hat = ca.vertcat(g - xn, ca.SX.zeros(NU))
         A_s = ca.diag(1 / Tx) @ at0(A_hat) @ Txi
