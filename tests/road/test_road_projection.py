@@ -63,3 +63,20 @@ def test_projection_is_orthogonal_distance_minimum():
     brute = np.min(np.linalg.norm(p[:, None, :] - grid[None], axis=2), axis=1)
     assert np.all(dist <= brute + 1e-9)
     assert np.allclose(dist, brute, atol=1e-3)
+
+
+@pytest.mark.parametrize("road", [GRA, CIRCLE], ids=["gra_a90", "circle"])
+def test_single_point_paths_match_the_vectorised_ones(road):
+    """One point (float arithmetic) gives what the same point gives in a batch."""
+    rng = np.random.default_rng(3)
+    s = rng.uniform(-5.0, road.length + 5.0, 60)
+    fr = road.frame(s)
+    pts = fr.xy + rng.normal(0.0, 2.0, (60, 1)) * fr.normal
+    guess = s + rng.normal(0.0, 3.0, 60)
+    batch = road.project(pts, guess)
+    for k in range(s.size):
+        for one, many in zip(road.project(pts[k][None], guess[k:k + 1]), batch):
+            assert one[0] == pytest.approx(many[k], abs=1e-9)
+        for one, many in zip(road.frame(s[k:k + 1]), fr):
+            np.testing.assert_allclose(one[0], many[k], rtol=0, atol=1e-12)
+        assert road.heading(s[k]) == pytest.approx(fr.heading[k], abs=1e-12)

@@ -19,6 +19,8 @@ Procedure
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from scipy.interpolate import CubicSpline
 
@@ -88,6 +90,7 @@ class ArcSpline:
             np.hstack([A, zero, zero]).T, np.hstack([B, 3 * A, zero]).T,
             np.hstack([Cc, 2 * B, 6 * A]).T, np.hstack([D, Cc, 2 * B]).T,
         ]))
+        self._cols = self._T.T.tolist()  # per-interval columns as floats, for eval_point
 
     def reduce(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
         """Clamp (open) or wrap (closed) flat ``s`` [m]; return it and the lap count."""
@@ -95,6 +98,21 @@ class ArcSpline:
             lap = np.floor(s * (1.0 / self.length))
             return s - lap * self.length, lap
         return np.minimum(np.maximum(s, 0.0), self.length), None
+
+    def reduce_point(self, s: float) -> tuple[float, float | None]:
+        """:meth:`reduce` of one ``s`` [m] in float arithmetic (same rounding)."""
+        if self.closed:
+            lap = math.floor(s * (1.0 / self.length))
+            return s - lap * self.length, float(lap)
+        return min(max(s, 0.0), self.length), None
+
+    def eval_point(self, s: float) -> list[float]:
+        """:meth:`eval` at one reduced ``s`` in float arithmetic (same operations, same
+        rounding); for single points, where NumPy's per-call overhead would dominate."""
+        i = min(int(s * (1.0 / self.h)), self.m - 1)
+        u = s - i * self.h
+        k = self._cols[i]
+        return [((k[r] * u + k[9 + r]) * u + k[18 + r]) * u + k[27 + r] for r in range(9)]
 
     def eval(self, s: np.ndarray) -> np.ndarray:
         """Rows ``[x, y, Φ, x', y', Φ', x'', y'', Φ'']`` (9, n) at reduced flat ``s``.

@@ -20,6 +20,7 @@ and runs Horner's scheme on the stored spline coefficients, so one controller st
 
 from __future__ import annotations
 
+import math
 from typing import Callable, NamedTuple, Union
 
 import numpy as np
@@ -158,6 +159,10 @@ class Centerline:
     def _rows(self, s: ArrayLike):
         """Table rows (9, n) at ``s``, the reduced flat s, the lap count, the s shape."""
         s = np.asarray(s, dtype=float)
+        if s.size == 1:  # one point: float arithmetic, identical to the vector path
+            red, lap = self._fit.reduce_point(float(s.flat[0]))
+            return (np.array(self._fit.eval_point(red))[:, None], np.array([red]),
+                    None if lap is None else np.array([lap]), s.shape)
         red, lap = self._fit.reduce(s.reshape(-1))
         return self._fit.eval(red), red, lap, s.shape
 
@@ -313,7 +318,11 @@ class Centerline:
             s0 = self._global_guess(pts)
         else:
             s0 = np.broadcast_to(np.asarray(s_guess, dtype=float), shape).reshape(-1)
-        s, e_c, e_l, ok = self._newton(pts, s0, max_iter, tol, max_step)
+        if s0.size == 1:  # one warm-started point (a controller step): float arithmetic
+            s, e_c, e_l, ok = (np.array([v]) for v in self._newton_point(
+                float(pts[0, 0]), float(pts[1, 0]), float(s0[0]), max_iter, tol, max_step))
+        else:
+            s, e_c, e_l, ok = self._newton(pts, s0, max_iter, tol, max_step)
         if s_guess is not None and not ok.all():
             bad = ~ok
             s[bad], e_c[bad], e_l[bad], _ = self._newton(
@@ -355,6 +364,30 @@ class Centerline:
         e_c = (out[3] * dy - out[4] * dx) / sp
         e_l = g / sp
         kappa = (out[3] * out[7] - out[4] * out[6]) / (sp2 * sp)
+        return s, e_c - kappa * e_l * moved, e_l + (kappa * e_c - 1.0) * moved, ok
+
+
+    def _newton_point(self, x, y, s, max_iter, tol, max_step):
+        """:meth:`_newton` for one point, in float arithmetic (same operations)."""
+        fit = self._fit
+        for _ in range(max_iter):
+            red = fit.reduce_point(s)[0]
+            o = fit.eval_point(red)
+            dx, dy = x - o[0], y - o[1]
+            g = o[3] * dx + o[4] * dy
+            sp2 = o[3] * o[3] + o[4] * o[4]
+            hess = max(sp2 - o[6] * dx - o[7] * dy, 0.2 * sp2)
+            s = red + min(max(g / hess, -max_step), max_step)
+            if not fit.closed:
+                s = min(max(s, 0.0), fit.length)
+            moved = s - red
+            ok = abs(moved) < tol
+            if ok:
+                break
+        sp = math.sqrt(sp2)
+        e_c = (o[3] * dy - o[4] * dx) / sp
+        e_l = g / sp
+        kappa = (o[3] * o[7] - o[4] * o[6]) / (sp2 * sp)
         return s, e_c - kappa * e_l * moved, e_l + (kappa * e_c - 1.0) * moved, ok
 
 
