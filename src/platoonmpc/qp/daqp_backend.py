@@ -72,6 +72,10 @@ class DaqpSolver(QpSolver):
         self._Hrev = np.empty((n, n))
         self._M = np.empty((n + m, n))  # rows [L⁻¹; A L⁻¹] of the least-distance form
         self._Linv, self._fz = self._M[:n], np.empty(n)
+        self._M[n:] = 0.0  # beyond a stage's inputs the rows stay zero (see _least_distance)
+        N, nu = self.dims.N, self.dims.nu
+        self._stage_rows = [(slice(t * c.row, (t + 1) * c.row), min((t + 1) * nu, n))
+                            for t in range(N + 1)]
         sense = np.zeros(n + m, dtype=np.intc)
         sense[n:][c.soft] = _SOFT
         self._sense0 = sense
@@ -100,9 +104,14 @@ class DaqpSolver(QpSolver):
         Cinv, info = lapack.dtrtri(C, lower=1)
         if info != 0:
             return False
-        self._Linv[:] = Cinv.T[::-1, ::-1]
-        np.matmul(c.A, self._Linv, out=self._M[n:])
-        np.matmul(c.f, self._Linv, out=self._fz)
+        Li = self._Linv
+        Li[:] = Cinv.T[::-1, ::-1]
+        # rows of stage t only reach the inputs up to t (and so do their images under
+        # the lower-triangular L⁻¹): one small product per stage, half the flops of
+        # A L⁻¹ and below BLAS's threading threshold (threads stall on a busy machine)
+        for rows, k in self._stage_rows:
+            np.matmul(c.A[rows, :k], Li[:k, :k], out=self._M[n:][rows, :k])
+        np.matmul(c.f, Li, out=self._fz)
         return True
 
     def _sense(self) -> np.ndarray:
