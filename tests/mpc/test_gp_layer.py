@@ -73,6 +73,21 @@ def test_jacobians_are_eqs_6_7_of_the_gp_corrected_model(setup):
     assert np.abs(tight.A_p).max() > 1e-3      # the lag matters: x⁺ sees u_prev
 
 
+def test_gp_rows_are_the_mean_and_jacobian_for_the_stage(setup):
+    """One GP evaluation feeds the QP: rows [μ; J (3×7, row major)] equal predict()."""
+    ctrl, _, _, xbar, ubar, u_prev, tight = setup
+    z = np.column_stack([xbar[:-1, 3:6], ubar[:, :2], _prev_inputs(ubar, u_prev)])
+    mu, _, J = ctrl.gp_layer.gp.predict(z, return_jacobian=True)
+    # μ sums kernel terms of both signs: absolute round-off ~1e-12
+    np.testing.assert_allclose(tight.gp_rows[:, :3], mu, rtol=1e-9, atol=1e-10)
+    np.testing.assert_allclose(tight.gp_rows[:, 3:].reshape(-1, 3, 7), J, rtol=1e-9, atol=1e-10)
+    two = GpLayer(PAPER_CAR, CFG.replace(sqp_passes=2), ctrl.gp_layer.gp)
+    np.testing.assert_allclose(two.mean_rows(xbar, ubar, u_prev), tight.gp_rows, rtol=1e-9,
+                               atol=1e-11)   # another compiled graph: round-off only
+    with pytest.raises(RuntimeError, match="one SQP pass"):
+        ctrl.gp_layer.mean_rows(xbar, ubar, u_prev)
+
+
 def test_variance_and_gain_per_stage(setup):
     ctrl, _, _, xbar, ubar, u_prev, tight = setup
     layer, gp = ctrl.gp_layer, ctrl.gp_layer.gp

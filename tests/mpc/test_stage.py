@@ -136,3 +136,19 @@ def test_lane_and_friction_rows(setup):
         np.testing.assert_allclose(qp.ug[t, 1 + j], a_lim - h(np.array([x[t, 3], D])), atol=1e-9)
     # rear-end row inactive without a front car
     assert np.isinf(qp.ug[t, -1]) and qp.C[t, -1, 6] == pytest.approx(T[6])
+
+
+def test_gp_rows_give_the_embedded_residual_linearisation():
+    """Stage rows P_GP = [μ̄; J̄] at the point reproduce the blocks of the embedded residual."""
+    _, emb, qe, x, u, u_prev, fr = _setup(lagged_residual)
+    ref, prob, _, *_ = _setup()
+    z = ca.SX.sym("z", 7)
+    mu_J = ca.Function("r", [z], [lagged_residual(z), ca.jacobian(lagged_residual(z), z)])
+    uext = np.vstack([u_prev, u])
+    for t in range(CFG.N):
+        mu, J = (np.asarray(m) for m in mu_J(np.r_[x[t, 3:6], uext[t + 1, :2], uext[t, :2]]))
+        prob.P_rows[t, st.P_GP] = np.r_[mu.ravel(), J.ravel()]
+    N = CFG.N
+    qg = prob.build(x, u, u_prev, fr, x[:, 6] + 1.0, np.full(N + 1, 0.2), np.full(N + 1, np.inf))
+    for key in ("A", "B", "b"):
+        np.testing.assert_allclose(getattr(qg, key), getattr(qe, key), rtol=1e-12, atol=1e-12)

@@ -7,6 +7,7 @@ import numpy as np
 
 from platoonmpc.cli import main
 from platoonmpc.gp.defaults import load_default
+from platoonmpc.mpc.stage import P_GP
 from platoonmpc.mpc.controller import Context, MpccController
 from platoonmpc.mpc.model import B_D
 from platoonmpc.mpc.settings import default_config
@@ -42,16 +43,15 @@ def test_gp_on_prediction_is_nominal_plus_gp_mean_at_the_linearisation_point():
     prev = np.vstack([ctrl.u_prev, ub[:-1]])          # u_prev,t of the QP built below
     z = np.column_stack([xb[:-1, 3:6], ub[:, :2], prev[:, :2]])   # the "lagged" regressor
     mu, _ = gp.predict(z)
-    for t in (0, 10, cfg.N - 1):
-        want = np.r_[np.asarray(nom.f_disc(xb[t, :6], ub[t, :2])).ravel(), xb[t, 6] + cfg.Ts * ub[t, 2]]
-        want = want + B_D @ mu[t]
-        np.testing.assert_allclose(np.asarray(ctrl._g(xb[t], ub[t], prev[t])).ravel(), want,
-                                   rtol=1e-10, atol=1e-10)
-    # the QP's model: step-form defect b_t = (g(x̄_t, ū_t) − x̄_{t+1}) / T_x at that point
+    g = np.array([np.r_[np.asarray(nom.f_disc(xb[t, :6], ub[t, :2])).ravel(),
+                        xb[t, 6] + cfg.Ts * ub[t, 2]] + B_D @ mu[t] for t in range(cfg.N)])
+    # the QP's model: step-form defect b_t = (g(x̄_t, ū_t) − x̄_{t+1}) / T_x at that point,
+    # with the GP mean linearised there by the layer (stage rows P_GP)
+    tight = ctrl.gp_layer(xb, ub, road.frame(xb[:, 6]), ctrl.u_prev)
+    ctrl.problem.P_rows[:cfg.N, P_GP] = tight.gp_rows
     qp = ctrl.problem.build(xb, ub, ctrl.u_prev, road.frame(xb[:, 6]),
                             800 + 2.4 * np.arange(cfg.N + 1), np.zeros(cfg.N + 1),
                             np.full(cfg.N + 1, np.inf))
-    g = np.array([np.asarray(ctrl._g(xb[t], ub[t], prev[t])).ravel() for t in range(cfg.N)])
     np.testing.assert_allclose(qp.b[:, :7] * ctrl.problem.T_xi[:7], g - xb[1:], atol=1e-9)
     assert res.cov_pred.shape == (cfg.N + 1, 7, 7)
     np.testing.assert_allclose(res.cov_pred[:, 6, 6], (res.gap_margin / cfg.limits.beta) ** 2)

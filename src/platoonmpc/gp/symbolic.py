@@ -11,7 +11,7 @@ kernel vector k_j(z) = [k_j(z_s, u_m)]_m (SE-ARD, eq. of :mod:`platoonmpc.gp.spa
   (:meth:`SparseGP.variance_factors`): a triangular product of M(M+1)/2 multiply-adds
   per output, half the dense form's, and no M × M intermediate in generated code.
 
-All three share the kernel vectors, so building them together (:func:`posterior_expr`)
+All three take the kernel vectors of :func:`kernel_vectors` so that building them together
 evaluates each exponential once.
 """
 
@@ -60,11 +60,4 @@ def var_expr(gp, z, kvec=None):
         kt = ca.mtimes(ca.sparsify(ca.DM(Rt)), k)           # upper triangular R_jᵀ
         rows.append(gp.y_scale_[j] ** 2 * ca.fmax(gp.signal_var_[j] - ca.sumsqr(kt), 0.0))
     return ca.vertcat(*rows)
-
-
-def posterior_expr(gp, z, variance: bool = True):
-    """μ (3×1), J (3×d) and, if ``variance``, diag Σ_d^GP (3×1) from one set of kernels."""
-    kvec, zs = kernel_vectors(gp, z)
-    out = [mean_expr(gp, z, kvec), jacobian_expr(gp, z, kvec, zs)]
-    return (*out, var_expr(gp, z, kvec)) if variance else tuple(out)
 

@@ -28,6 +28,7 @@ from .gp_layer import GpLayer, load_gp
 from .condensed import CondensedBuilder
 from .model import NU, NX, Residual, augmented_step, residual_kind
 from .problem import NO_FRONT, MpccProblem
+from .stage import P_GP
 from .settings import MpccConfig
 
 log = logging.getLogger(__name__)
@@ -124,15 +125,18 @@ class MpccController:
     def __init__(self, params: VehicleParams, cfg: MpccConfig, residual: Residual | None = None):
         self.params, self.cfg = params, cfg
         self.gp_layer = self.gp_file = None
+        # with the GP on, its mean enters the QP through the layer's once-per-step
+        # linearisation (stage rows P_GP), unless a residual is given to replace it
+        self._gp_rows = cfg.gp.enabled and residual is None
+        self.problem = MpccProblem(params, cfg, residual)
         if cfg.gp.enabled:
             gp, self.gp_file = load_gp(cfg.gp, NominalModel(params, cfg.Ts, cfg.n_sub))
             self.gp_layer = GpLayer(params, cfg, gp)
-            residual = residual or gp.mean_expr
-        self.problem = MpccProblem(params, cfg, residual)
         self.solver = make_solver(cfg.qp.backend, self.problem.dims, tol=cfg.qp.tol,
                                   max_iter=cfg.qp.max_iter)
         # condensed back-ends get their QP straight from compiled code (fast path)
         self.condenser = CondensedBuilder(self.problem) if self.solver.condensed else None
+        # the shift's model; with GP rows the GP mean of the new tail is added after the layer
         self._g = augmented_step(params, cfg.Ts, cfg.n_sub, residual)
         self._lagged = residual_kind(residual) == "lagged"  # g also takes u_prev
         self.xbar: np.ndarray | None = None
@@ -191,10 +195,12 @@ class MpccController:
         s0, e_c, e_l = self._inject(state6, ctx.reference)
         margin = np.zeros(N + 1) if ctx.lane_margin is None else np.asarray(ctx.lane_margin, float)
         tight, gp_ms = None, 0.0
+        frame0 = ctx.reference.frame(self.xbar[:, 6])    # also the first pass's
         if self.gp_layer is not None:  # eq. (8) along the scheduling trajectory, pre-QP
             tg = time.perf_counter()
-            tight = self.gp_layer(self.xbar, self.ubar, ctx.reference.frame(self.xbar[:, 6]),
-                                  self.u_prev)
+            tight = self.gp_layer(self.xbar, self.ubar, frame0, self.u_prev)
+            if self._gp_rows:  # the tail's GP mean (eq. 5): velocities only, unused above
+                self.xbar[-1, 3:6] += tight.gp_rows[-1, :3]
             margin = np.maximum(margin, tight.lane_margin_m)
             gp_ms = 1e3 * (time.perf_counter() - tg)
         if ctx.front_s is None:
@@ -206,9 +212,12 @@ class MpccController:
             s_max = np.asarray(ctx.front_s, float) - (cfg.limits.d_safe_m + cfg.limits.beta * sig)
         xbar, ubar = self.xbar.copy(), self.ubar.copy()
         worst, qp_ms, build_ms, iters, sol = QpStatus.SOLVED, 0.0, 0.0, 0, None
-        for _ in range(cfg.sqp_passes):
+        for k in range(cfg.sqp_passes):
             tb = time.perf_counter()
-            frame = ctx.reference.frame(xbar[:, 6])
+            frame = frame0 if k == 0 else ctx.reference.frame(xbar[:, 6])
+            if self._gp_rows:  # GP mean and Jacobian at this pass's point (eqs. 5–7)
+                self.problem.P_rows[:N, P_GP] = tight.gp_rows if k == 0 else \
+                    self.gp_layer.mean_rows(xbar, ubar, self.u_prev)
             if self.condenser is not None:
                 qp = self.condenser.build(xbar, ubar, self.u_prev, frame, ctx.s_ref, margin, s_max)
                 build_ms += 1e3 * (time.perf_counter() - tb)

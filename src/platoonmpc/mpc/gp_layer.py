@@ -33,11 +33,15 @@ rotation invariant) and ``gp.lqr_r``. At stage t the gain is interpolated linear
 between those designs and rotated to the heading ψ̄_t, K_t = K(v̄_x) T(ψ̄_t)ᵀ
 (:func:`~platoonmpc.mpc.uncertainty.rotate_gain`).
 
-**Cost.** Two compiled calls and one batched matrix product per step: (i) a CasADi map
-over the stages giving A_x, A_u, A_p, K and the GP kernel vectors k_u(z̄_t); (ii) the quadratic forms
-k_uᵀ W k_u of the latent variance in NumPy — a dense (N × M)(M × M) product per output is
-BLAS work, which CasADi's generated scalar code runs ~20× slower; (iii) a compiled call for
-the recursion (8) and the margins.
+**Cost.** The GP is evaluated once per step, here: (i) one compiled map over the stages
+gives, from one set of kernel vectors per stage, μ_GP(z̄_t) and its closed-form J_t — the
+stage parameters ``P_GP`` of :mod:`~platoonmpc.mpc.stage`, so the QP's dynamics need no GP
+code of their own — the kernel vectors k_j(z̄_t), A_x, A_u, A_p and K_t; (ii) Σ_d^GP(z̄_t)
+= y²_scale (σ²_f − ‖k_jᵀ R_j‖²) with the Cholesky factor W_j = R_j R_jᵀ as one batched
+(N × M)(M × M) BLAS product per output in NumPy (in generated scalar code the same
+triangular product costs ~6× more and triples the code); (iii) a compiled call for the
+recursion (8) and the margins. Further SQP passes re-linearise the mean only
+(:meth:`GpLayer.mean_rows`).
 """
 
 from __future__ import annotations
@@ -54,7 +58,7 @@ from ..gp.data import nominal_fingerprint
 from ..gp.defaults import default_model_path
 from ..gp.files import GPModelError
 from ..gp.sparse import SparseGP
-from ..gp.symbolic import jacobian_expr, kernel_vectors
+from ..gp.symbolic import jacobian_expr, kernel_vectors, mean_expr
 from ..vehicle.nominal import NominalModel, dynamics_expr, rk4_expr
 from ..vehicle.params import VehicleParams
 from .model import regressor
@@ -86,6 +90,9 @@ class Tightening(NamedTuple):
         ∂x⁺/∂u_prev = B_d J_t S_p (zero for the paper's regressor).
     Sigma_xi : ndarray (N+1, 8, 8)
         Covariance of the augmented deviation [x − x̄; u_prev − ū_prev] (module notes).
+    gp_rows : ndarray (N, 24)
+        [μ_GP(z̄_t); J_t row-major, 3 × 7 in the lagged z's columns] per stage: the
+        ``P_GP`` rows of :mod:`~platoonmpc.mpc.stage`.
     """
 
     Sigma: np.ndarray
@@ -97,6 +104,7 @@ class Tightening(NamedTuple):
     K: np.ndarray
     A_p: np.ndarray
     Sigma_xi: np.ndarray
+    gp_rows: np.ndarray
 
 
 def model_file(gs: GpSettings) -> dict[str, str]:
@@ -186,15 +194,25 @@ class GpLayer:
         z = regressor(x, u, up, gp.regressor)
         f = rk4_expr(lambda a, b: dynamics_expr(params, a, b), x[:NV], u[:NI], cfg.Ts, cfg.n_sub)
         kvec, zs = kernel_vectors(gp, z)
-        BJ = ca.DM(B_D6) @ jacobian_expr(gp, z, kvec, zs)     # B_d J_t, columns of z
+        mu, J = mean_expr(gp, z, kvec), jacobian_expr(gp, z, kvec, zs)
+        if not self.lagged:                                   # the stage's z has 7 columns
+            J = ca.horzcat(J, ca.SX.zeros(ND, NI))
+        rows = ca.vertcat(mu, ca.vec(J.T))                    # P_GP of the stage
+        BJ = ca.DM(B_D6) @ J                                  # B_d J_t
         A_x = ca.jacobian(f, x[:NV]) + BJ[:, :3] @ ca.DM(B_D6).T   # eq. (6)
         A_u = ca.jacobian(f, u[:NI]) + BJ[:, 3:5]                  # eq. (7)
-        A_p = BJ[:, 5:] if self.lagged else ca.SX.zeros(NV, NI)
+        A_p = BJ[:, 5:]
         K = _scheduled_gain(self.K_grid, gs.lqr_speeds_mps, x[3], x[2])
-        lin = ca.Function("gp_lin", [ca.vertcat(x, u, up)],
-                          [ca.vertcat(ca.vec(A_x), ca.vec(A_u), ca.vec(A_p), ca.vec(K), *kvec)])
-        self._lin = _Buffered(compiled(lin.map(N)), [(N, 13)])
+        col = ca.vertcat(x, u, up)
+        lin = ca.Function("gp_lin", [col], [ca.vertcat(rows, ca.vec(A_x), ca.vec(A_u),
+                                                       ca.vec(A_p), ca.vec(K), *kvec)])
+        self._R = np.array([Rt.T for Rt in gp.variance_factors()])     # lower R_j
         self._M = gp.inducing_.shape[0]
+        self._lin = _Buffered(compiled(lin.map(N)), [(N, 13)])
+        self._mean = None
+        if cfg.sqp_passes > 1:   # later passes re-linearise the mean at the new iterate
+            mean = ca.Function("gp_mean_rows", [col], [rows])    # no variance in its graph
+            self._mean = _Buffered(compiled(mean.map(N)), [(N, 13)])
         # (iii) recursion (8) and margins at every node
         self._prop = _Buffered(compiled(self._propagation(gs, N)),
                                [(N, NV * NV), (N, NV * NI), (N, NV * NI), (N, NI * NV), (N, ND),
@@ -250,18 +268,13 @@ class GpLayer:
             The input applied over the last step (ξ_0's u_prev); needed by a ``"lagged"``
             GP, whose stage t sees u_prev,t = ū_t−1.
         """
-        N, gp = self.N, self.gp
-        P = self._P
-        P[:, :7], P[:, 7:10] = xbar[:N], ubar
-        if self.lagged:
-            if u_prev is None:
-                raise ValueError("a GP with the 'lagged' regressor needs u_prev")
-            P[0, 10:], P[1:, 10:] = u_prev, ubar[:-1]
-        (out,) = self._lin(P)
-        i = np.cumsum([0, NV * NV, NV * NI, NV * NI, NI * NV])
-        A_x, A_u, A_p, K = (out[:, i[k]:i[k + 1]] for k in range(4))
-        kv = out[:, i[4]:].reshape(N, ND, self._M).transpose(1, 0, 2)
-        quad = np.einsum("jnm,jnm->jn", kv @ gp.w_, kv)
+        N = self.N
+        (out,) = self._lin(self._points(xbar, ubar, u_prev))
+        i = np.cumsum([0, 24, NV * NV, NV * NI, NV * NI, NI * NV])
+        rows, A_x, A_u, A_p, K = (out[:, i[k]:i[k + 1]] for k in range(5))
+        kv = out[:, i[5]:].reshape(N, ND, self._M).transpose(1, 0, 2)
+        gp = self.gp
+        quad = np.square(kv @ self._R).sum(axis=-1)                        # k_jᵀ W_j k_j
         var_d = (gp.y_scale_[:, None] ** 2 * np.maximum(gp.signal_var_[:, None] - quad, 0.0)).T
         var_d += self.var_nu
         Fm = np.column_stack([frame.p_left, frame.p_right, frame.xy, frame.heading, frame.kappa,
@@ -273,7 +286,28 @@ class GpLayer:
         S_xi = mat(S, NA, NA)
         return Tightening(S_xi[:, :NV, :NV].copy(), lane.ravel().copy(), sig_s.ravel().copy(),
                           var_d, mat(A_x, NV, NV), mat(A_u, NV, NI), mat(K, NI, NV),
-                          mat(A_p, NV, NI), S_xi)
+                          mat(A_p, NV, NI), S_xi, rows)
+
+    def mean_rows(self, xbar: np.ndarray, ubar: np.ndarray,
+                  u_prev: np.ndarray | None = None) -> np.ndarray:
+        """``Tightening.gp_rows`` at another trajectory (SQP passes after the first).
+
+        Needs ``cfg.sqp_passes > 1`` at construction. Returns a view of an internal
+        buffer, (N, 24).
+        """
+        if self._mean is None:
+            raise RuntimeError("GpLayer was built for one SQP pass; mean_rows is not compiled")
+        return self._mean(self._points(xbar, ubar, u_prev))[0]
+
+    def _points(self, xbar, ubar, u_prev) -> np.ndarray:
+        """Stage columns [x̄_t; ū_t; ū_t−1] of the compiled maps."""
+        P, N = self._P, self.N
+        P[:, :7], P[:, 7:10] = xbar[:N], ubar
+        if self.lagged:
+            if u_prev is None:
+                raise ValueError("a GP with the 'lagged' regressor needs u_prev")
+            P[0, 10:], P[1:, 10:] = u_prev, ubar[:-1]
+        return P
 
 
 class _Buffered:

@@ -17,6 +17,13 @@ Per stage, from the linearisation point and the path parameters, the function re
 * general rows ``C_t ξ + D_t Δu`` in ``[lg, ug]``: the lane slab (III-B.2), the
   friction polygon (III-B.4) and the rear-end bound (III-B.3).
 
+**GP mean.** Besides an optional symbolic ``residual`` (embedded and differentiated), every
+stage adds the GP mean linearised at its point, B_d (μ̄_t + J̄_t (z − z̄_t)) with
+z = [v_x, v_y, ω, D, δ, D_prev, δ_prev], from the parameter rows ``P_GP`` (zero = nominal):
+that is exactly the value and first derivative of eq. (5) the linearisation needs
+(eqs. 6–7), evaluated once per step with the variance by
+:class:`~platoonmpc.mpc.gp_layer.GpLayer`, so the GP-on stage code is the nominal one.
+
 The path near ``s̄_t`` is a local circular arc through the road's frame at ``s̄_t``
 (position, heading, curvature): value and first derivatives of ``e_c, e_l, e_φ`` match
 the road's exactly there (∂e_c/∂s = −κ e_l, ∂e_l/∂s = −1 + κ e_c), which is all the
@@ -31,7 +38,7 @@ import numpy as np
 from ..codegen import compiled
 from ..qp.ocp import OcpDims
 from ..vehicle.params import G, VehicleParams
-from .model import NU, NX, Residual, augmented_step_expr, longitudinal_accel_expr
+from .model import B_D, NU, NX, Residual, augmented_step_expr, longitudinal_accel_expr
 from .settings import MpccConfig
 
 NXI = NX + NU  # OCP state ξ = [x; u_prev]
@@ -39,7 +46,8 @@ NXI = NX + NU  # OCP state ξ = [x; u_prev]
 P_XI, P_W, P_XN = slice(0, 10), slice(10, 13), slice(13, 20)
 P_S0, P_R0, P_PHI0, P_KAP, P_PL, P_PR = 20, slice(21, 23), 23, 24, slice(25, 27), slice(27, 29)
 P_SREF, P_MARGIN, P_SMAX, P_WF = 29, 30, 31, 32
-NP = 33
+P_GP = slice(33, 57)  # linearised GP mean at the stage's point: μ̄ (3), J̄ (3×7, row major)
+NP = 57
 
 
 def path_errors(p, s, s0, r0, phi0, kappa):
@@ -111,6 +119,9 @@ class StageData:
         # dynamics, step form: δx⁺ = A δξ + B δΔu + (g(x̄, ū) − x̄⁺), u = u_prev + Δu; a
         # "lagged" residual also sees u_prev directly, so ∂g/∂u_prev ≠ ∂g/∂u
         g = augmented_step_expr(params, xs, us, cfg.Ts, cfg.n_sub, residual, xs_prev)
+        gp = P[P_GP]
+        dz = ca.vertcat(dxi[3:6], dxi[NX:NX + 2] + ddw[:2], dxi[NX:NX + 2])    # z − z̄
+        g = g + ca.DM(B_D) @ (gp[:3] + ca.reshape(gp[3:], 7, 3).T @ dz)
         Jxi, Ju = ca.jacobian(g, dxi), ca.jacobian(g, ddw)
         A_hat = ca.vertcat(Jxi, ca.horzcat(ca.SX.zeros(NU, NX), ca.SX.eye(NU)))
         B_hat = ca.vertcat(Ju, ca.SX.eye(NU))
