@@ -104,3 +104,27 @@ def test_run_command_with_nmpc(tmp_path, capsys):
     assert metrics["steps"] == 5 and metrics["qp_failures"] == 0
     saved = json.loads((tmp_path / "out" / "config.json").read_text())
     assert saved["run"]["controller"]["kind"] == "nmpc"
+
+
+def test_nmpc_with_gp_predicts_nominal_plus_lagged_gp_mean():
+    """With the GP on, the converged NLP's plan obeys x⁺ = f_nom(x, u) + B_d μ(z) (eq. 5),
+    z the model's regressor (the default "lagged" one takes the previous command), with
+    μ from the NumPy posterior — independent of the CasADi expression inside the NLP."""
+    from platoonmpc.gp.defaults import load_default
+    from platoonmpc.mpc.model import B_D
+    from platoonmpc.vehicle import NominalModel
+
+    cfg = default_config(gp={"enabled": True})
+    ctrl = NmpcController(PAPER_CAR, cfg)
+    res = ctrl.step(np.array([0.0, 0.3, 0.0, 24.0, 0.0, 0.0]), 0.0,
+                    Context(STRAIGHT, horizon_ref(0.0, 24.0, cfg)))
+    assert res.qp_status == QpStatus.SOLVED
+    gp, nom = load_default(), NominalModel(PAPER_CAR, cfg.Ts, cfg.n_sub)
+    xb, ub = res.x_pred, res.u_pred
+    prev = np.vstack([np.zeros(3), ub[:-1]])  # the controller starts from u_prev = 0
+    z = np.column_stack([xb[:-1, 3:6], ub[:, :2], prev[:, :2]])
+    assert gp.regressor == "lagged" and z.shape[1] == 7
+    mu, _ = gp.predict(z)
+    pred = np.array([nom.step(xb[t, :6], ub[t, :2]) + B_D[:6] @ mu[t] for t in range(cfg.N)])
+    np.testing.assert_allclose(xb[1:, :6], pred, atol=1e-6)
+    assert np.max(np.abs(mu)) > 1e-3  # the GP correction is not negligible here

@@ -308,7 +308,8 @@ class NmpcController:
         tight, gp_ms = None, 0.0
         if self.gp_layer is not None:  # eq. (8) along the warm-start trajectory
             tg = time.perf_counter()
-            tight = self.gp_layer(self.xbar, self.ubar, ctx.reference.frame(self.xbar[:, 6]))
+            tight = self.gp_layer(self.xbar, self.ubar, ctx.reference.frame(self.xbar[:, 6]),
+                                  self.u_prev)
             margin = np.maximum(margin, tight.lane_margin_m)
             gp_ms = 1e3 * (time.perf_counter() - tg)
         if ctx.front_s is None:
