@@ -4,10 +4,9 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import tempfile
 from pathlib import Path
 
+from ..records import atomic_open
 from ..road import bundled_roads, load_road
 
 
@@ -76,14 +75,7 @@ def _cmd_show(args) -> int:
     FigureCanvasAgg(fig)
     plot_road(road, fig.add_subplot(1, 1, 1))
     out = args.out
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(suffix=".png", prefix=f".{out.stem}-", dir=out.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fig.savefig(fh, format="png")
-        os.replace(tmp, out)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_open(out) as fh:
+        fig.savefig(fh, format="png")
     print(f"wrote {out}")
     return 0

@@ -41,7 +41,8 @@ def main(args) -> int:
     from ..mpc.gp_layer import model_file
     from ..road.files import load_road
     from ..sim.metrics import compute_metrics
-    from ..sim.output import provenance, write_csv, write_json
+    from ..records import software_versions
+    from ..sim.output import write_csv, write_json
     from ..sim.runner import run_single
     from ..sim.scenario import load_run_config, scenario_file
     from ..vehicle import PAPER_CAR
@@ -58,7 +59,7 @@ def main(args) -> int:
     gp_on = run.controller.gp.enabled
     name = run.scenario.name
     out = Path(args.out) if args.out else Path("runs") / f"{name}-{time.strftime('%Y%m%d-%H%M%S')}"
-    meta = {"run": run.model_dump(mode="json"), "provenance": provenance()}
+    meta = {"run": run.model_dump(mode="json"), "provenance": software_versions()}
     if gp_on:
         meta["gp_model"] = model_file(run.controller.gp)
     write_json(out / "config.json", meta)

@@ -33,8 +33,9 @@ from typing import Any
 
 import numpy as np
 
+from ..records import software_versions
 from ..vehicle.nominal import NU, NX, NominalModel
-from .files import GPDataError, read_npz, software_versions, write_npz_atomic
+from .files import GPDataError, read_npz, write_npz_atomic
 
 B_D = np.vstack([np.zeros((3, 3)), np.eye(3)])
 """Residual selector B_d of eq. (3): (v_x, v_y, ω) rows of the 6-state."""

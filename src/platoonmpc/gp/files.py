@@ -10,8 +10,6 @@ a half-written file.
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 import zipfile
 from pathlib import Path
 from typing import Any
@@ -19,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import PlatoonMPCError
+from ..records import atomic_open
 
 
 class GPModelError(PlatoonMPCError, ValueError):
@@ -29,40 +28,13 @@ class GPDataError(PlatoonMPCError, ValueError):
     """A residual dataset is missing, corrupt, or has inconsistent arrays."""
 
 
-def software_versions() -> dict[str, str]:
-    """Versions of the libraries that shape a dataset or a model (for metadata)."""
-    import casadi
-    import scipy
-    import sklearn
-
-    from .. import __version__
-
-    return {
-        "platoonmpc": __version__,
-        "numpy": np.__version__,
-        "scipy": scipy.__version__,
-        "casadi": casadi.__version__,
-        "scikit-learn": sklearn.__version__,
-    }
-
-
 def write_npz_atomic(path: str | Path, header: dict[str, Any], arrays: dict[str, np.ndarray]) -> Path:
     """Write ``arrays`` and the JSON ``header`` to ``path`` (compressed ``.npz``), atomically."""
     path = Path(path)
     if path.suffix != ".npz":
         path = path.with_suffix(path.suffix + ".npz") if path.suffix else path.with_suffix(".npz")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            np.savez_compressed(fh, header=np.array(json.dumps(header, sort_keys=True)), **arrays)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)      # mkstemp's 0600 would hide shipped files
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_open(path) as fh:
+        np.savez_compressed(fh, header=np.array(json.dumps(header, sort_keys=True)), **arrays)
     return path
 
 

@@ -51,10 +51,11 @@ import numpy as np
 from scipy.linalg import cho_solve, cholesky, solve_triangular
 from threadpoolctl import threadpool_limits
 
+from ..records import software_versions
 from . import symbolic
 from .data import REGRESSORS, check_kind
 from .evidence import maximise_evidence
-from .files import GPModelError, read_npz, software_versions, write_npz_atomic
+from .files import GPModelError, read_npz, write_npz_atomic
 
 ND = 3
 OUTPUT_NAMES = ("d_vx", "d_vy", "d_omega")

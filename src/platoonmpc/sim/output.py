@@ -1,30 +1,15 @@
-"""Run outputs written atomically (temp file + ``os.replace``) with provenance."""
+"""Run outputs (JSON, CSV), written atomically through :mod:`platoonmpc.records`."""
 
 from __future__ import annotations
 
 import csv
 import io
 import json
-import os
-import platform
-import subprocess
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
-
-def write_atomic(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` so readers never see a partial file."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+from ..records import write_atomic
 
 
 def write_json(path: Path, obj) -> None:
@@ -40,20 +25,3 @@ def write_csv(path: Path, series: dict[str, np.ndarray]) -> None:
     w.writerow(keys)
     w.writerows(zip(*(np.asarray(series[k]).tolist() for k in keys)))
     write_atomic(path, buf.getvalue().encode())
-
-
-def provenance() -> dict:
-    """Versions of Python and the numerical stack, and the git commit if available."""
-    import casadi
-    import scipy
-
-    from .. import __version__
-
-    try:
-        commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
-                                cwd=Path(__file__).parent, timeout=5).stdout.strip() or None
-    except (OSError, subprocess.SubprocessError):
-        commit = None
-    return {"python": platform.python_version(), "numpy": np.__version__,
-            "scipy": scipy.__version__, "casadi": casadi.__version__,
-            "platoonmpc": __version__, "git_commit": commit, "machine": platform.machine()}

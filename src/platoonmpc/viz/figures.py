@@ -11,7 +11,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from ..sim.output import write_atomic  # noqa: E402
+from ..records import write_atomic  # noqa: E402
 
 
 def _save(fig, path: Path) -> None:
