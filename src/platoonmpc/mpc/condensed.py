@@ -140,8 +140,9 @@ class CondensedBuilder:
         and the gradient is ``f_j = B_jᵀ p_{j+1}`` with
         ``p_t = Q_t x̂_t + q_t + A_tᵀ p_{t+1}`` (the sums of eq. (12) over the horizon,
         never forming ``Γᵀ Q Γ``). The MX graph loops small SX kernels (:class:`_Kernels`)
-        over stages and column blocks, so the generated C is a few hundred lines of
-        kernels plus loops: it builds in seconds and runs from the instruction cache.
+        over stages and column blocks, so the generated C is ~2·10⁴ lines of kernels,
+        loops and copies: it builds in seconds (one straight-line SX function of the same
+        work, 2.2·10⁵ operations, took the C compiler minutes) and runs as fast.
         """
         dims, stage = problem.dims, problem.stage
         N, nx, nu, ng, nb = dims.N, dims.nx, dims.nu, dims.ng, len(box)
