@@ -70,6 +70,7 @@ class CondensedQp:
         soft = np.zeros((N + 1, self.row), dtype=bool)
         soft[:, :ng] = dims.soft
         self.soft = soft.ravel()
+        self._soft_float = self.soft.astype(float)
 
     def states(self, w: np.ndarray) -> np.ndarray:
         """State trajectory ``x = Γ w + x̂``, shape (N+1, nx)."""
@@ -78,10 +79,12 @@ class CondensedQp:
     def slack(self, w: np.ndarray) -> np.ndarray:
         """Soft-row violations ``max(lbA − Aw, Aw − ubA, 0)`` at ``w``, shape (N+1, ng)."""
         g = self.A @ w
-        with np.errstate(invalid="ignore"):
-            viol = np.maximum(np.maximum(self.lbA - g, g - self.ubA), 0.0)
-        viol[~self.soft] = 0.0
-        viol = np.nan_to_num(viol, nan=np.inf)
+        if np.isfinite(g).all():  # then no inf − inf: ±inf bounds give −inf, clipped to 0
+            viol = np.maximum(self.lbA - g, g - self.ubA)
+            np.maximum(viol, 0.0, out=viol)
+            viol *= self._soft_float
+        else:  # a failed solve: infinite violation of the soft rows
+            viol = np.where(self.soft, np.inf, 0.0)
         return viol.reshape(self.dims.N + 1, self.row)[:, :self.dims.ng]
 
     def shift_rows(self, v: np.ndarray) -> np.ndarray:

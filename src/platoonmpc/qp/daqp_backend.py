@@ -79,7 +79,8 @@ class DaqpSolver(QpSolver):
         sense = np.zeros(n + m, dtype=np.intc)
         sense[n:][c.soft] = _SOFT
         self._sense0 = sense
-        self._rows = np.arange(n + m)
+        # [inputs; rows] moved one stage earlier, the last stage repeated (receding horizon)
+        self._shift = np.concatenate([c.shift_inputs(np.arange(n)), n + c.shift_rows(np.arange(m))])
 
     def _set_weights(self, c: CondensedQp) -> None:
         key = (c.rho1.tobytes(), c.rho2.tobytes())
@@ -117,11 +118,9 @@ class DaqpSolver(QpSolver):
     def _sense(self) -> np.ndarray:
         if not self.warm_start or self._lam is None:
             return self._sense0
-        c, n = self._cqp_last, self._cqp_last.n
-        lam = np.concatenate([c.shift_inputs(self._lam[:n]), c.shift_rows(self._lam[n:])])
-        sense = self._sense0.copy()
-        sense[lam != 0.0] |= _ACTIVE
-        sense[lam < 0.0] |= _LOWER
+        lam = self._lam.take(self._shift)
+        sense = self._sense0 | np.where(lam != 0.0, _ACTIVE, 0).astype(np.intc)
+        sense |= np.where(lam < 0.0, _LOWER, 0).astype(np.intc)
         return sense
 
     def solve_condensed(self, c: CondensedQp) -> QpSolution:
@@ -135,7 +134,6 @@ class DaqpSolver(QpSolver):
         bu[:n], bl[:n] = c.ub, c.lb
         bu[n:], bl[n:] = c.ubA, c.lbA
         bu[n:][c.zero_rows], bl[n:][c.zero_rows] = np.inf, -np.inf
-        self._cqp_last = c
         warm = not first and self.warm_start and self._lam is not None
         sense = self._sense() if warm else self._sense0
         t1 = time.perf_counter()
