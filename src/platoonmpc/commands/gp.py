@@ -13,8 +13,9 @@ import json
 from ..config import build
 from ..gp.data import REGRESSORS, ResidualDataset
 from ..gp.defaults import RECIPE_EXCITATION, RECIPE_SEED, RECIPE_TRAIN, collect_default, \
-    default_model_path
+    default_model_path, default_nominal
 from ..gp.excitation import ExcitationConfig
+from ..gp.runs import dataset_from_run
 from ..gp.sparse import SparseGP
 from ..gp.train import TrainConfig, evaluate, train
 
@@ -29,7 +30,10 @@ def register(subparsers) -> None:
     c.add_argument("--out", required=True, help="dataset file (.npz)")
     c.add_argument("--seed", type=int, default=RECIPE_SEED, help="random seed (default %(default)s)")
     c.add_argument("--duration", type=float, default=RECIPE_EXCITATION.duration_s,
-                   help="seconds of driving (default %(default)s)")
+                   help="seconds of excitation driving, 0 for none (default %(default)s)")
+    c.add_argument("--from-run", action="append", default=[], metavar="DIR",
+                   help="also take the transitions of a 'platoonmpc run' output directory "
+                        "(repeatable)")
     c.set_defaults(func=_collect)
 
     t = sub.add_parser("train", help="fit a sparse GP to a dataset, write a model")
@@ -58,8 +62,12 @@ def register(subparsers) -> None:
 
 
 def _collect(args: argparse.Namespace) -> int:
-    cfg = build(ExcitationConfig, {**RECIPE_EXCITATION.model_dump(), "duration_s": args.duration})
-    data = collect_default(args.seed, cfg)
+    parts = [dataset_from_run(d, default_nominal()) for d in args.from_run]
+    if args.duration > 0 or not parts:
+        cfg = build(ExcitationConfig, {**RECIPE_EXCITATION.model_dump(),
+                                       "duration_s": args.duration})
+        parts.insert(0, collect_default(args.seed, cfg))
+    data = parts[0] if len(parts) == 1 else ResidualDataset.concat(parts)
     path = data.save(args.out)
     print(f"wrote {len(data)} transitions to {path}")
     return 0
