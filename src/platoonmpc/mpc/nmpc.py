@@ -40,12 +40,9 @@ import casadi as ca
 import numpy as np
 
 from ..qp import QpStatus
-from ..vehicle.nominal import NominalModel
 from ..vehicle.params import G, VehicleParams
-from .controller import Context, StepResult
-from .gp_layer import GpLayer, load_gp
+from .horizon import Context, RecedingHorizonController, StepResult
 from .model import NU, NX, Residual, augmented_step, longitudinal_accel_expr
-from .problem import NO_FRONT
 from .settings import MpccConfig
 from .stage import n_rows
 
@@ -152,7 +149,6 @@ class NmpcProblem:
         lbz[3], ubz[3] = lim.v_x
         lbu = np.array([params.D_min, -params.delta_max, 0.0])
         ubu = np.array([params.D_max, params.delta_max, lim.v_theta_max])
-        self.u_lb, self.u_ub = lbu, ubu
         self.lbz = np.concatenate([lbz.ravel("F"), np.tile(lbu, N), np.zeros(ng * (N + 1))])
         self.ubz = np.concatenate([ubz.ravel("F"), np.tile(ubu, N), np.full(ng * (N + 1), np.inf)])
         du = np.array([params.D_rate_max * cfg.Ts, params.delta_rate_max * cfg.Ts, lim.dv_theta_max])
@@ -222,7 +218,7 @@ class NmpcProblem:
                 z[nx + nu:].reshape(self.N + 1, self.ng))
 
 
-class NmpcController:
+class NmpcController(RecedingHorizonController):
     """Full-NMPC MPCC of one car, same interface as :class:`MpccController`.
 
     Parameters
@@ -235,22 +231,12 @@ class NmpcController:
         file's mean, and the uncertainty layer tightens the rows (as in the RTI).
     """
 
+    solver_name = "NLP"
+
     def __init__(self, params: VehicleParams, cfg: MpccConfig, residual: Residual | None = None):
-        self.params, self.cfg = params, cfg
-        self.gp_layer = self.gp_file = None
-        if cfg.gp.enabled:
-            gp, self.gp_file = load_gp(cfg.gp, NominalModel(params, cfg.Ts, cfg.n_sub))
-            self.gp_layer = GpLayer(params, cfg, gp)
-            residual = residual or gp.mean_expr
-        self.residual = residual
-        self._g = augmented_step(params, cfg.Ts, cfg.n_sub, residual)
+        super().__init__(params, cfg, residual, gp_mean_in_model=True)
         self._problems: dict[int, tuple[object, NmpcProblem, PathSplines]] = {}
-        self.xbar: np.ndarray | None = None
-        self.ubar = np.zeros((cfg.N, NU))
-        self.sig = np.zeros((cfg.N + 1, n_rows(cfg)))
-        self.u_prev = np.zeros(NU)
-        self.fallback_run = 0
-        self.counters = {"qp_failures": 0, "fallback_shifted": 0, "fallback_brake": 0, "slack_events": 0}
+        self.sig = np.zeros((cfg.N + 1, self.n_rows))  # slacks of the plan (warm start)
 
     def problem(self, reference) -> tuple[NmpcProblem, PathSplines]:
         """The NLP of ``reference`` (built once per reference object, a few seconds)."""
@@ -261,110 +247,30 @@ class NmpcController:
         return self._problems[key][1:]
 
     def reset(self, state6: np.ndarray, reference, u0=(0.0, 0.0)) -> None:
-        """Initialise the plan from a measured state: constant speed along the path."""
-        N, Ts = self.cfg.N, self.cfg.Ts
-        s0 = float(reference.project(np.asarray(state6[:2])[None, :]).s[0])
-        vx = max(float(state6[3]), 0.0)
-        self.u_prev = np.array([u0[0], u0[1], vx])
-        self.ubar = np.tile(self.u_prev, (N, 1))
-        s = s0 + vx * Ts * np.arange(N + 1)
-        fr = reference.frame(s)
-        x = np.zeros((N + 1, NX))
-        x[:, :2], x[:, 2], x[:, 3], x[:, 6] = fr.xy, fr.heading, vx, s
-        x[0, :6], x[0, 6] = state6, s0
-        self.xbar, self.sig[:] = x, 0.0
-        self.fallback_run = 0
+        """Initialise the plan (see the base class) with zero slacks."""
+        super().reset(state6, reference, u0)
+        self.sig[:] = 0.0
 
     def _shift(self) -> None:
-        self.xbar[:-1], self.ubar[:-1], self.sig[:-1] = self.xbar[1:], self.ubar[1:], self.sig[1:]
-        self.xbar[-1] = np.asarray(_call_step(self._g, self.xbar[-2], self.ubar[-1], self.ubar[-2])).ravel()
-
-    def _inject(self, state6: np.ndarray, reference) -> tuple[float, float, float]:
-        """Measured state at node 0 with its projected progress (as the RTI controller)."""
-        fr = reference.project(np.asarray(state6[:2])[None, :], s_guess=np.array([self.xbar[0, 6]]))
-        s0 = float(fr.s[0])
-        if reference.closed:  # keep the plan's unwrapped progress
-            L, guess = reference.length, float(self.xbar[0, 6])
-            s0 = guess + (s0 - guess + L / 2) % L - L / 2
-        x0 = np.append(state6, s0)
-        phi = float(reference.heading(np.array([s0]))[0])
-        x0[2] += 2 * np.pi * np.round((phi - x0[2]) / (2 * np.pi))  # ψ on Φ's branch
-        self.xbar[1:, 2] += 2 * np.pi * np.round((x0[2] - self.xbar[0, 2]) / (2 * np.pi))
-        self.xbar[0] = x0
-        return s0, float(fr.e_c[0]), float(fr.e_l[0])
+        super()._shift()
+        self.sig[:-1] = self.sig[1:]
 
     def step(self, state6: np.ndarray, t: float, ctx: Context) -> StepResult:
         """One control step from the measured plant state ``[X, Y, φ, v_x, v_y, ω]``."""
         t_start = time.perf_counter()
-        cfg, N = self.cfg, self.cfg.N
-        state6 = np.asarray(state6, dtype=float)
         nlp, path = self.problem(ctx.reference)
-        if self.xbar is None:
-            self.reset(state6, ctx.reference)
-        else:
-            self._shift()
-        s0, e_c, e_l = self._inject(state6, ctx.reference)
-        margin = np.zeros(N + 1) if ctx.lane_margin is None else np.asarray(ctx.lane_margin, float)
-        tight, gp_ms = None, 0.0
-        if self.gp_layer is not None:  # eq. (8) along the warm-start trajectory
-            tg = time.perf_counter()
-            tight = self.gp_layer(self.xbar, self.ubar, ctx.reference.frame(self.xbar[:, 6]),
-                                  self.u_prev)
-            margin = np.maximum(margin, tight.lane_margin_m)
-            gp_ms = 1e3 * (time.perf_counter() - tg)
-        if ctx.front_s is None:
-            s_max = np.full(N + 1, NO_FRONT)
-        else:
-            sig = np.zeros(N + 1) if ctx.front_sigma is None else np.asarray(ctx.front_sigma, float)
-            if tight is not None:
-                sig = np.hypot(sig, tight.sigma_s)
-            s_max = np.asarray(ctx.front_s, float) - (cfg.limits.d_safe_m + cfg.limits.beta * sig)
-        p = np.concatenate([self.xbar[0], self.u_prev, ctx.s_ref, margin, path.offsets(s0)])
+        errors = self._begin(state6, ctx.reference)
+        # eq. (8) along the warm-start trajectory
+        _, tight, margin, s_max, gp_ms = self._bounds(ctx, need_frame=False)
+        p = np.concatenate([self.xbar[0], self.u_prev, ctx.s_ref, margin, path.offsets(errors[0])])
         z0 = nlp.pack(self.xbar[1:], self.ubar, self.sig)
         ts = time.perf_counter()
         z, status, iters = nlp.solve(z0, p, s_max)
         solve_ms = 1e3 * (time.perf_counter() - ts)
         x, u_plan, sig = nlp.unpack(z)
-        u = u_plan[0] if status != QpStatus.FAILED and self._admissible(u_plan[0]) else None
-        fallback = ""
-        if u is None:
-            self.counters["qp_failures"] += 1
-            fallback, u = self._fallback(nlp)
-            slack = np.zeros_like(self.sig)
-            log.warning("t=%.2f s: NLP status %s, fallback %s", t, status.name, fallback)
-        else:
+        u = slack = None
+        if status != QpStatus.FAILED and self._admissible(u_plan[0]):
             self.xbar[1:], self.ubar[:], self.sig[:] = x, u_plan, sig
-            self.fallback_run = 0
-            slack = np.where(sig > SLACK_FLOOR, sig, 0.0)
-        slack_max = float(slack.max())
-        if slack_max > 1e-4:
-            self.counters["slack_events"] += 1
-        self.u_prev = u.copy()
-        timings = {"step_ms": 1e3 * (time.perf_counter() - t_start), "qp_ms": solve_ms,
-                   "build_ms": 0.0, "qp_iter": iters, "gp_ms": gp_ms}
-        cov = None
-        if tight is not None:
-            cov = np.zeros((N + 1, NX, NX))
-            cov[:, :6, :6], cov[:, 6, 6] = tight.Sigma, tight.sigma_s**2
-        return StepResult(command=u[:2].copy(), u=u.copy(), x_pred=self.xbar.copy(),
-                          u_pred=self.ubar.copy(), qp_status=status, fallback=fallback,
-                          slack=slack, slack_max=slack_max, s0=s0, e_c=e_c, e_l=e_l,
-                          timings=timings, cov_pred=cov, lane_margin=None if tight is None else margin,
-                          gap_margin=None if tight is None else cfg.limits.beta * tight.sigma_s)
-
-    def _admissible(self, u: np.ndarray) -> bool:
-        p, eps = self.params, 1e-6
-        return bool(np.all(np.isfinite(u)) and p.D_min - eps <= u[0] <= p.D_max + eps
-                    and abs(u[1]) <= p.delta_max + eps)
-
-    def _fallback(self, nlp: NmpcProblem) -> tuple[str, np.ndarray]:
-        """Shifted previous plan while it lasts, then a rate-limited braking command."""
-        self.fallback_run += 1
-        if self.fallback_run < self.cfg.N and np.all(np.isfinite(self.ubar[0])):
-            self.counters["fallback_shifted"] += 1
-            return "shifted", np.clip(self.ubar[0], nlp.u_lb, nlp.u_ub)
-        self.counters["fallback_brake"] += 1
-        p, Ts = self.params, self.cfg.Ts
-        prev = self.u_prev if np.all(np.isfinite(self.u_prev)) else np.zeros(NU)
-        D = max(self.cfg.brake_D, prev[0] - p.D_rate_max * Ts)
-        return "brake", np.array([D, np.clip(prev[1], -p.delta_max, p.delta_max), 0.0])
+            u, slack = self.ubar[0], np.where(sig > SLACK_FLOOR, sig, 0.0)
+        return self._result(t, t_start, status, u, slack, errors, tight, margin,
+                            (solve_ms, 0.0, iters, gp_ms))

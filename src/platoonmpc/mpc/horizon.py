@@ -1,0 +1,310 @@
+"""What every receding-horizon MPCC of one car shares, whatever solves its OCP.
+
+:class:`RecedingHorizonController` owns the plan (``xbar`` (N+1, 7), ``ubar`` (N, 3)),
+the applied input, the optional GP uncertainty layer and the failure counters, and does
+the steps around the optimisation: shift the plan by one stage, inject the measured
+state at node 0, turn the :class:`Context` and the GP's
+:class:`~platoonmpc.mpc.gp_layer.Tightening` into the lane margin and rear-end bound
+(Sections III-B.2, III-B.3), check the first move, fall back on the shifted plan or a
+braking command, count soft-row events and build the :class:`StepResult`.
+Subclasses implement ``step``: the SQP/RTI with QPs
+(:class:`~platoonmpc.mpc.controller.MpccController`) and the NLP solved to convergence
+(:class:`~platoonmpc.mpc.nmpc.NmpcController`).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..qp import QpStatus
+from ..vehicle.nominal import NominalModel
+from ..vehicle.params import VehicleParams
+from .gp_layer import GpLayer, Tightening, load_gp
+from .model import NU, NX, Residual, augmented_step, residual_kind
+from .problem import NO_FRONT
+from .settings import MpccConfig
+from .stage import n_rows
+
+log = logging.getLogger(__name__)
+SLACK_EVENT = 1e-4  # a step whose largest soft-row violation exceeds this is counted [row units]
+
+
+@dataclass
+class Context:
+    """What the world tells the controller at one step (all arrays over N+1 nodes).
+
+    Attributes
+    ----------
+    reference : Centerline
+        Active road reference; its corridor is the lane the car must stay in. May be
+        replaced between steps (lane change).
+    s_ref : ndarray (N+1,)
+        Progress reference [m] (speed profile for one car, eq. (2) in a platoon).
+    front_s, front_sigma : ndarray (N+1,) or None
+        Front car's predicted progress mean [m] and σ_Δs [m] on ``reference``; None = no
+        front car (rear-end row inactive).
+    lane_margin : ndarray (N+1,) or None
+        Lateral tightening Δ_lat,t [m] of the lane slab (III-B.2); None = 0.
+    """
+
+    reference: object
+    s_ref: np.ndarray
+    front_s: np.ndarray | None = None
+    front_sigma: np.ndarray | None = None
+    lane_margin: np.ndarray | None = None
+
+
+@dataclass
+class StepResult:
+    """Outcome of one control step.
+
+    Attributes
+    ----------
+    command : ndarray (2,)
+        Plant input ``[D, δ]`` to apply now.
+    u : ndarray (3,)
+        Full first move ``[D, δ, v_θ]``.
+    x_pred, u_pred : ndarray (N+1, 7), (N, 3)
+        Predicted mean trajectory (to broadcast).
+    cov_pred : ndarray (N+1, 7, 7) or None
+        Predicted covariance (GP on): Σ_x,t of eq. (8) in the [X … ω] block; entry
+        (s, s) holds σ²_s,ego of eq. (13) (no cross terms: s is the MPCC's virtual state).
+    lane_margin, gap_margin : ndarray (N+1,) or None
+        GP on: lane margin Δ_lat,t [m] applied (max with the context's) and the ego part
+        β σ_s,ego,t [m] of the rear-end margin.
+    qp_status : QpStatus
+        Worst status of this step's QPs.
+    fallback : str
+        ``""`` (QP plan used), ``"shifted"`` or ``"brake"``.
+    slack : ndarray (N+1, n_rows)
+        Soft-row violations of the applied plan; ``slack_max`` their maximum.
+    s0, e_c, e_l : float
+        Progress [m] of the measured car and its contouring/lag errors [m].
+    timings : dict
+        ``step_ms``, ``qp_ms``, ``build_ms``; ``qp_iter`` HPIPM iterations.
+    """
+
+    command: np.ndarray
+    u: np.ndarray
+    x_pred: np.ndarray
+    u_pred: np.ndarray
+    qp_status: QpStatus
+    fallback: str
+    slack: np.ndarray
+    slack_max: float
+    s0: float
+    e_c: float
+    e_l: float
+    timings: dict = field(default_factory=dict)
+    cov_pred: np.ndarray | None = None
+    lane_margin: np.ndarray | None = None
+    gap_margin: np.ndarray | None = None
+
+
+class RecedingHorizonController:
+    """Plan, GP layer and the steps around the optimisation of one car's MPCC.
+
+    Parameters
+    ----------
+    params : VehicleParams
+        This car's nominal parameters.
+    cfg : MpccConfig
+    residual : callable or None
+        GP residual-mean builder of the shift model ``g`` (eqs. 3, 9, 10); None = nominal.
+    gp_mean_in_model : bool
+        With ``cfg.gp.enabled`` and no ``residual``, use the GP file's mean (eq. 5) in
+        ``g``; otherwise the subclass adds the GP mean itself.
+
+    Attributes
+    ----------
+    gp_layer : GpLayer or None
+        Uncertainty layer (eq. 8) when ``cfg.gp.enabled``; ``gp_file`` its model record.
+    residual : callable or None
+        The residual of ``g``.
+    xbar, ubar : ndarray (N+1, 7), (N, 3)
+        The plan (``xbar`` None until the first step); ``u_prev`` the applied input.
+    counters : dict
+        ``qp_failures``, ``fallback_shifted``, ``fallback_brake``, ``slack_events``.
+    """
+
+    solver_name = "QP"  # names the optimisation in the log of a failed step
+
+    def __init__(self, params: VehicleParams, cfg: MpccConfig, residual: Residual | None,
+                 gp_mean_in_model: bool):
+        self.params, self.cfg = params, cfg
+        self.gp_layer = self.gp_file = None
+        if cfg.gp.enabled:
+            gp, self.gp_file = load_gp(cfg.gp, NominalModel(params, cfg.Ts, cfg.n_sub))
+            self.gp_layer = GpLayer(params, cfg, gp)
+            if gp_mean_in_model and residual is None:
+                residual = gp.mean_expr
+        self.residual = residual
+        self._g = augmented_step(params, cfg.Ts, cfg.n_sub, residual)
+        self._lagged = residual_kind(residual) == "lagged"  # g also takes u_prev
+        lim = cfg.limits
+        self.u_lb = np.array([params.D_min, -params.delta_max, 0.0])
+        self.u_ub = np.array([params.D_max, params.delta_max, lim.v_theta_max])
+        self.n_rows = n_rows(cfg)
+        self.xbar: np.ndarray | None = None
+        self.ubar = np.zeros((cfg.N, NU))
+        self.u_prev = np.zeros(NU)
+        self.fallback_run = 0
+        self.counters = {"qp_failures": 0, "fallback_shifted": 0, "fallback_brake": 0, "slack_events": 0}
+
+    def reset(self, state6: np.ndarray, reference, u0=(0.0, 0.0)) -> None:
+        """Initialise the plan from a measured state: constant speed along the path."""
+        N, Ts = self.cfg.N, self.cfg.Ts
+        s0 = float(reference.project(np.asarray(state6[:2])[None, :]).s[0])
+        vx = max(float(state6[3]), 0.0)
+        self.u_prev = np.array([u0[0], u0[1], vx])
+        self.ubar = np.tile(self.u_prev, (N, 1))
+        s = s0 + vx * Ts * np.arange(N + 1)
+        fr = reference.frame(s)
+        x = np.zeros((N + 1, NX))
+        x[:, :2], x[:, 2], x[:, 3], x[:, 6] = fr.xy, fr.heading, vx, s
+        x[0, :6], x[0, 6] = state6, s0
+        self.xbar = x
+        self.fallback_run = 0
+
+    def _begin(self, state6, reference) -> tuple[float, float, float]:
+        """Shift the plan (or start one) and inject the measured state; ``(s0, e_c, e_l)``."""
+        state6 = np.asarray(state6, dtype=float)
+        if self.xbar is None:
+            self.reset(state6, reference)
+        else:
+            self._shift()
+        return self._inject(state6, reference)
+
+    def _shift(self) -> None:
+        """Plan one stage on; the new tail state from ``g`` with the last input repeated."""
+        self.xbar[:-1] = self.xbar[1:]
+        self.ubar[:-1] = self.ubar[1:]
+        args = (self.xbar[-2], self.ubar[-1]) + ((self.ubar[-2],) if self._lagged else ())
+        self.xbar[-1] = np.asarray(self._g(*args)).ravel()
+
+    def _inject(self, state6: np.ndarray, reference) -> tuple[float, float, float]:
+        """Measured state at node 0, its progress projected with the plan's as guess."""
+        fr = reference.project(np.asarray(state6[:2])[None, :], s_guess=np.array([self.xbar[0, 6]]))
+        s0 = float(fr.s[0])
+        if reference.closed:  # projection wraps into [0, L); the plan's progress does not
+            L, guess = reference.length, float(self.xbar[0, 6])
+            s0 = guess + (s0 - guess + L / 2) % L - L / 2
+        x0 = np.empty(NX)
+        x0[:6], x0[6] = state6, s0
+        phi = float(reference.heading(np.array([s0]))[0])
+        x0[2] += 2 * np.pi * np.round((phi - x0[2]) / (2 * np.pi))  # ψ on Φ's branch
+        # keep the plan's headings on the same branch as node 0
+        self.xbar[1:, 2] += 2 * np.pi * np.round((x0[2] - self.xbar[0, 2]) / (2 * np.pi))
+        self.xbar[0] = x0
+        return s0, float(fr.e_c[0]), float(fr.e_l[0])
+
+    def _bounds(self, ctx: Context, need_frame: bool):
+        """Lane margin and rear-end bound of this step, with the GP layer's tightening.
+
+        Parameters
+        ----------
+        ctx : Context
+        need_frame : bool
+            Return the road frame at the plan's progress even with the GP off.
+
+        Returns
+        -------
+        frame : Frame or None
+            Road frame at the plan's progress (the layer's scheduling points).
+        tight : Tightening or None
+            The layer's outcome along the plan (eq. 8); None with the GP off.
+        margin : ndarray (N+1,)
+            Δ_lat,t [m]: the larger of the context's and the GP's (III-B.2).
+        s_max : ndarray (N+1,)
+            Rear-end bound [m] ``s_front − (d_safe + β σ_Δs)`` with σ²_Δs = σ²_s,front +
+            σ²_s,ego (eq. 13, independent), or ``NO_FRONT`` (III-B.3).
+        gp_ms : float
+            Wall time of the layer [ms].
+        """
+        N, lim = self.cfg.N, self.cfg.limits
+        margin = np.zeros(N + 1) if ctx.lane_margin is None else np.asarray(ctx.lane_margin, float)
+        frame = ctx.reference.frame(self.xbar[:, 6]) if need_frame or self.gp_layer is not None else None
+        tight: Tightening | None = None
+        gp_ms = 0.0
+        if self.gp_layer is not None:
+            tg = time.perf_counter()
+            tight = self.gp_layer(self.xbar, self.ubar, frame, self.u_prev)
+            margin = np.maximum(margin, tight.lane_margin_m)
+            gp_ms = 1e3 * (time.perf_counter() - tg)
+        if ctx.front_s is None:
+            s_max = np.full(N + 1, NO_FRONT)
+        else:
+            sig = np.zeros(N + 1) if ctx.front_sigma is None else np.asarray(ctx.front_sigma, float)
+            if tight is not None:
+                sig = np.hypot(sig, tight.sigma_s)
+            s_max = np.asarray(ctx.front_s, float) - (lim.d_safe_m + lim.beta * sig)
+        return frame, tight, margin, s_max, gp_ms
+
+    def _admissible(self, u: np.ndarray) -> bool:
+        """Finite and inside the input box (to round-off)."""
+        p, eps = self.params, 1e-6
+        return bool(np.all(np.isfinite(u)) and p.D_min - eps <= u[0] <= p.D_max + eps
+                    and abs(u[1]) <= p.delta_max + eps)
+
+    def _fallback(self) -> tuple[str, np.ndarray]:
+        """Shifted previous plan while it lasts, then a rate-limited braking command."""
+        self.fallback_run += 1
+        if self.fallback_run < self.cfg.N and np.all(np.isfinite(self.ubar[0])):
+            self.counters["fallback_shifted"] += 1
+            return "shifted", np.clip(self.ubar[0], self.u_lb, self.u_ub)
+        self.counters["fallback_brake"] += 1
+        p, Ts = self.params, self.cfg.Ts
+        prev = self.u_prev if np.all(np.isfinite(self.u_prev)) else np.zeros(NU)
+        D = max(self.cfg.brake_D, prev[0] - p.D_rate_max * Ts)
+        return "brake", np.array([D, np.clip(prev[1], -p.delta_max, p.delta_max), 0.0])
+
+    def _result(self, t: float, t_start: float, status: QpStatus, u, slack, errors,
+                tight: Tightening | None, margin: np.ndarray, times) -> StepResult:
+        """Apply ``u`` (None: the optimisation failed, fall back) and report the step.
+
+        Parameters
+        ----------
+        t, t_start : float
+            Simulation time [s] (for the log) and the step's ``perf_counter`` start [s].
+        status : QpStatus
+            Worst status of the step's optimisations.
+        u, slack : ndarray (3,), ndarray (N+1, n_rows) or None
+            First move and soft-row violations of the accepted plan; None if rejected.
+        errors : tuple
+            ``(s0, e_c, e_l)`` of :meth:`_inject`.
+        tight, margin
+            As returned by :meth:`_bounds`.
+        times : tuple
+            ``(qp_ms, build_ms, qp_iter, gp_ms)``.
+        """
+        fallback = ""
+        if u is None:
+            self.counters["qp_failures"] += 1
+            fallback, u = self._fallback()
+            slack = np.zeros((self.cfg.N + 1, self.n_rows))
+            log.warning("t=%.2f s: %s status %s, fallback %s", t, self.solver_name, status.name,
+                        fallback)
+        else:
+            self.fallback_run = 0
+        slack_max = float(slack.max()) if slack.size else 0.0
+        if slack_max > SLACK_EVENT:
+            self.counters["slack_events"] += 1
+            log.info("t=%.2f s: soft constraints active, max slack %.3g", t, slack_max)
+        self.u_prev = u.copy()
+        qp_ms, build_ms, iters, gp_ms = times
+        timings = {"step_ms": 1e3 * (time.perf_counter() - t_start), "qp_ms": qp_ms,
+                   "build_ms": build_ms, "qp_iter": iters, "gp_ms": gp_ms}
+        cov = gap = None
+        if tight is not None:
+            cov = np.zeros((self.cfg.N + 1, NX, NX))
+            cov[:, :6, :6], cov[:, 6, 6] = tight.Sigma, tight.sigma_s**2
+            gap = self.cfg.limits.beta * tight.sigma_s
+        return StepResult(command=u[:2].copy(), u=u.copy(), x_pred=self.xbar.copy(),
+                          u_pred=self.ubar.copy(), qp_status=QpStatus(status), fallback=fallback,
+                          slack=slack, slack_max=slack_max, s0=errors[0], e_c=errors[1],
+                          e_l=errors[2], timings=timings, cov_pred=cov,
+                          lane_margin=None if tight is None else margin, gap_margin=gap)
