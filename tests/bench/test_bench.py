@@ -42,8 +42,11 @@ def test_quick_bench_has_the_issue_keys(monkeypatch):
     assert res["nmpc_step_ms_median"] > 0.0
     ratio = res["rti_vs_nmpc_cost_ratio"]
     assert ratio["worst"] == max(ratio["single-lap"], ratio["single-braking"]) > 0.0
+    gp_on, gp_off = res["backends"]["daqp+gp"], res["backends"]["daqp"]
+    assert gp_on["gp_ms_median"] > 0.0 and gp_off["gp_ms_median"] == 0.0  # GP share measured
+    assert gp_on["gp_ms"]["median"] <= gp_on["step_ms"]["median"]        # inside the step
     table = format_table(res)
-    assert "nmpc (ipopt)" in table and "--quick" in table
+    assert "nmpc (ipopt)" in table and "--quick" in table and "GP share" in table
 
 
 def test_bench_command_is_registered(capsys):

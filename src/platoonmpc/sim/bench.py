@@ -21,6 +21,7 @@ from ..sim.scenario import load_run_config, scenario_file
 from ..vehicle import PAPER_CAR
 
 BACKENDS = ("daqp", "hpipm", "osqp")
+GP_ROW = "daqp+gp"  # the default back-end with the GP model and its uncertainty layer on
 SCENARIOS = ("single-lap", "single-braking")
 RTI_REFERENCE = "daqp"  # the default back-end: the RTI run compared with the NMPC
 WARMUP_STEPS = 5  # first steps include one-off setup (solver allocation, caches)
@@ -106,9 +107,11 @@ def _quality(log: dict, ref, run) -> dict:
             "closed_loop_cost": closed_loop_cost(log, ref, run.controller.weights)}
 
 
-def bench_backend(backend: str, scenario: str, duration_s: float | None) -> dict:
-    """RTI closed loop of ``scenario`` with QP back-end ``backend``; timing and quality."""
-    changes = {"kind": "rti", "qp": {"backend": backend, "max_iter": 1000 if backend == "osqp" else 200}}
+def bench_backend(backend: str, scenario: str, duration_s: float | None, gp: bool = False) -> dict:
+    """RTI closed loop of ``scenario`` with QP back-end ``backend`` (and the GP residual
+    model with its uncertainty layer if ``gp``); timing (incl. the GP's share) and quality."""
+    changes = {"kind": "rti", "gp": {"enabled": gp},
+               "qp": {"backend": backend, "max_iter": 1000 if backend == "osqp" else 200}}
     run, ref = _closed_loop(scenario, duration_s, changes)
     ctrl = _Instrumented(make_controller(PAPER_CAR, run.controller))
     log, counters = run_single(run, progress=False, controller=ctrl)
@@ -116,10 +119,10 @@ def bench_backend(backend: str, scenario: str, duration_s: float | None) -> dict
     out = {"scenario": scenario, **_quality(log, ref, run),
            "step_ms": _stats(log["step_ms"][sl]), "qp_ms": _stats(log["qp_ms"][sl]),
            "qp_solver_ms": _stats(np.array(ctrl.solver_ms)[sl]),
-           "build_ms": _stats(log["build_ms"][sl]),
+           "build_ms": _stats(log["build_ms"][sl]), "gp_ms": _stats(log["gp_ms"][sl]),
            "qp_iter_median": float(np.median(log["qp_iter"][sl])),
            "qp_failures": int(counters.get("qp_failures", 0)),
-           "samples": {k: log[k][sl].tolist() for k in ("step_ms", "qp_ms")}}
+           "samples": {k: log[k][sl].tolist() for k in ("step_ms", "qp_ms", "gp_ms")}}
     out["samples"]["qp_solver_ms"] = ctrl.solver_ms[WARMUP_STEPS:]
     return out
 
@@ -149,16 +152,18 @@ def run_bench(quick: bool = False, backends=BACKENDS, scenarios=SCENARIOS) -> di
     per = {}
     for sc in scenarios:
         rti = {b: bench_backend(b, sc, duration) for b in backends}
+        rti[GP_ROW] = bench_backend(RTI_REFERENCE, sc, duration, gp=True)
         nm = bench_nmpc(sc, duration)
         ref = rti.get(RTI_REFERENCE, next(iter(rti.values())))
         per[sc] = {"backends": rti, "nmpc": nm,
                    "rti_vs_nmpc_cost_ratio": ref["closed_loop_cost"] / nm["closed_loop_cost"],
                    "speedup_vs_nmpc": nm["step_ms"]["median"] / ref["step_ms"]["median"]}
     out_b = {}
-    for b in backends:
+    for b in (*backends, GP_ROW):
         runs = [per[sc]["backends"][b] for sc in scenarios]
-        st, qp, solver = (_pooled(runs, k) for k in ("step_ms", "qp_ms", "qp_solver_ms"))
-        out_b[b] = {"step_ms": st, "qp_ms": qp, "qp_solver_ms": solver,
+        st, qp, solver, gp = (_pooled(runs, k) for k in ("step_ms", "qp_ms", "qp_solver_ms", "gp_ms"))
+        out_b[b] = {"step_ms": st, "qp_ms": qp, "qp_solver_ms": solver, "gp_ms": gp,
+                    "gp_ms_median": gp["median"],
                     "step_ms_median": st["median"], "step_ms_p99": st["p99"],
                     "qp_ms_median": qp["median"], "qp_ms_p99": qp["p99"],
                     "qp_solver_ms_median": solver["median"], "qp_solver_ms_p99": solver["p99"]}
@@ -200,5 +205,9 @@ def format_table(res: dict) -> str:
     lines.append(f"worst cost ratio {res['rti_vs_nmpc_cost_ratio']['worst']:.4f}; smallest "
                  f"speed-up {res['speedup_vs_nmpc']:.1f}x; NMPC step median "
                  f"{res['nmpc_step_ms_median']:.2f} ms")
+    g = res["backends"][GP_ROW]
+    lines.append(f"GP on ({GP_ROW}): step median {g['step_ms']['median']:.3f} ms, p99 "
+                 f"{g['step_ms']['p99']:.3f} ms; GP share (mean, Jacobian, variance, eq. (8), "
+                 f"margins) median {g['gp_ms']['median']:.3f} ms")
     lines.append(res["note"])
     return "\n".join(lines)
