@@ -139,7 +139,8 @@ def test_progress_std_eq13_and_clamp():
 def test_rear_end_margin_hand_computed():
     assert collision_beta(0.95) == pytest.approx(1.6448536269514722)
     assert collision_beta(0.5) == pytest.approx(0.0, abs=1e-15)
-    m = rear_end_margin(np.array([0.3, 0.0]), np.array([0.4, 0.0]), p_coll=0.99, d_safe=8.0)
+    m = rear_end_margin(np.array([0.3, 0.0]), np.array([0.4, 0.0]),
+                        beta=collision_beta(0.99), d_safe=8.0)
     np.testing.assert_allclose(m, [8.0 + norm.ppf(0.99) * 0.5, 8.0])
     with pytest.raises(ValueError, match="p_coll"):
         collision_beta(1.0)

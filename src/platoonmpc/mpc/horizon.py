@@ -28,6 +28,7 @@ from .model import NU, NX, Residual, augmented_step, residual_kind
 from .problem import NO_FRONT
 from .settings import MpccConfig
 from .stage import n_rows
+from .uncertainty import rear_end_margin
 
 log = logging.getLogger(__name__)
 SLACK_EVENT = 1e-4  # a step whose largest soft-row violation exceeds this is counted [row units]
@@ -238,10 +239,10 @@ class RecedingHorizonController:
         if ctx.front_s is None:
             s_max = np.full(N + 1, NO_FRONT)
         else:
-            sig = np.zeros(N + 1) if ctx.front_sigma is None else np.asarray(ctx.front_sigma, float)
-            if tight is not None:
-                sig = np.hypot(sig, tight.sigma_s)
-            s_max = np.asarray(ctx.front_s, float) - (lim.d_safe_m + lim.beta * sig)
+            sig_front = 0.0 if ctx.front_sigma is None else np.asarray(ctx.front_sigma, float)
+            sig_ego = 0.0 if tight is None else tight.sigma_s
+            s_max = np.asarray(ctx.front_s, float) - rear_end_margin(
+                sig_ego, sig_front, lim.beta, lim.d_safe_m)
         return frame, tight, margin, s_max, gp_ms
 
     def _admissible(self, u: np.ndarray) -> bool:

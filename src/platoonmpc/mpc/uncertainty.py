@@ -245,7 +245,7 @@ def collision_beta(p_coll: float) -> float:
     return float(norm.ppf(p_coll))
 
 
-def rear_end_margin(sigma_s_ego, sigma_s_front, p_coll: float, d_safe: float) -> np.ndarray:
+def rear_end_margin(sigma_s_ego, sigma_s_front, beta: float, d_safe: float) -> np.ndarray:
     """Margin d_safe + β σ_Δs [m] of μ_s,ego ≤ μ_s,front − margin (Section III-B 3).
 
     Ego and front progress errors are taken independent, σ²_Δs = σ²_s,ego + σ²_s,front
@@ -254,13 +254,12 @@ def rear_end_margin(sigma_s_ego, sigma_s_front, p_coll: float, d_safe: float) ->
 
     Parameters
     ----------
-    sigma_s_ego, sigma_s_front : ndarray (N,)
+    sigma_s_ego, sigma_s_front : ndarray (N,) or float
         Progress standard deviations [m].
-    p_coll : float
-        Required probability of Δs ≥ d_safe.
+    beta : float
+        β = Φ⁻¹(p_coll) (:func:`collision_beta`), p_coll the required probability of
+        Δs ≥ d_safe.
     d_safe : float
         Safety distance [m].
     """
-    beta = collision_beta(p_coll)
-    sig = np.hypot(np.asarray(sigma_s_ego, float), np.asarray(sigma_s_front, float))
-    return d_safe + beta * sig
+    return d_safe + beta * np.hypot(sigma_s_ego, sigma_s_front)
