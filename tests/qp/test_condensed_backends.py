@@ -108,3 +108,29 @@ def test_infeasible_hard_qp_fails_through_status(name):
     qp.lbu[:], qp.ubu[:] = 1.0, -1.0  # empty input box: hard-infeasible
     sol = make_solver(name, qp.dims, **OPTS[name]).solve(qp)
     assert sol.status == QpStatus.FAILED
+
+
+def test_daqp_working_set_gives_the_all_rows_solution(qps_and_refs):
+    """Row screening changes which rows DAQP sees, never the solution (module doc)."""
+    rounds = []
+    for qp, ref in zip(*qps_and_refs):
+        screened = make_solver("daqp", qp.dims, **OPTS["daqp"])
+        full = make_solver("daqp", qp.dims, screen=False, **OPTS["daqp"])
+        a, b = screened.solve(qp), full.solve(qp)
+        assert a.status == b.status == QpStatus.SOLVED
+        assert_same(a, b, atol=1e-7)
+        assert_same(a, ref)
+        n_rows = screened._nrow  # n + m: input boxes and general rows
+        assert full.last_rows == n_rows and screened.last_rows < n_rows / 5
+        rounds.append(screened.last_rounds)
+    assert max(rounds) >= 2  # some QP needed rows found violated after a solve
+    assert min(rounds) == 0  # and some were solved by the unconstrained minimiser
+
+
+def test_daqp_working_set_adds_all_rows_after_max_rounds(qps_and_refs):
+    qp, ref = qps_and_refs[0][5], qps_and_refs[1][5]  # needs several rounds
+    s = make_solver("daqp", qp.dims, max_rounds=1, **OPTS["daqp"])
+    sol = s.solve(qp)
+    assert sol.status == QpStatus.SOLVED and s.last_rounds == 2
+    assert s.last_rows == s._nrow
+    assert_same(sol, ref)

@@ -76,9 +76,12 @@ class CondensedQp:
         """State trajectory ``x = Γ w + x̂``, shape (N+1, nx)."""
         return (self.Gam @ w + self.xhat).reshape(self.dims.N + 1, self.dims.nx)
 
-    def slack(self, w: np.ndarray) -> np.ndarray:
-        """Soft-row violations ``max(lbA − Aw, Aw − ubA, 0)`` at ``w``, shape (N+1, ng)."""
-        g = self.A @ w
+    def slack(self, w: np.ndarray, g: np.ndarray | None = None) -> np.ndarray:
+        """Soft-row violations ``max(lbA − Aw, Aw − ubA, 0)`` at ``w``, shape (N+1, ng).
+
+        ``g``: ``A w`` if the caller has it already.
+        """
+        g = self.A @ w if g is None else g
         if np.isfinite(g).all():  # then no inf − inf: ±inf bounds give −inf, clipped to 0
             viol = np.maximum(self.lbA - g, g - self.ubA)
             np.maximum(viol, 0.0, out=viol)

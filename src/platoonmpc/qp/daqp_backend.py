@@ -1,18 +1,34 @@
 """DAQP back-end: dual active-set solver on the condensed QP, warm-started by shifting.
 
 The QP is condensed (:mod:`platoonmpc.qp.condensed`; H ≻ 0 as DAQP requires) and handed
-to one persistent ``daqp.Model`` in least-distance form: with the reverse-ordered
-Cholesky factor ``H = Lᵀ L`` (``L`` lower triangular, so that a row of stage ``t`` keeps
-its support on the inputs up to ``t``) and ``z = L w`` the QP reads
-``min ½‖z‖² + (L⁻ᵀ f)ᵀ z`` s.t. ``lb ≤ L⁻¹ z ≤ ub``, ``lbA ≤ A L⁻¹ z ≤ ubA`` — the same rows
-with the same bounds, only in other variables. DAQP gets ``H = I``, which it recognises
-as diagonal: its ``update`` then merely scales the rows, instead of refactoring ``H``
-and forming ``A R⁻¹`` itself (LAPACK does the factor here, ≈ 4× faster). ``setup`` on the
-first call, ``update`` of ``f``, the rows and bounds afterwards (no re-allocation). Soft rows use DAQP's own soft constraints with per-row
-weights, which reproduce the exact penalty ``ρ1 σ + ½ ρ2 σ²`` of the sparse form
-(``w = ρ1``, ``rho = 1/ρ2``). Warm start: the active set of the previous solve, moved one
-stage earlier (receding horizon), is the initial working set; should DAQP reject it,
-the QP is solved again from a cold start, so a warm start only ever changes the time.
+to one persistent ``daqp.Model`` in least-distance form: with the Cholesky factor
+``H = C Cᵀ`` (LAPACK) and ``z = Cᵀ w`` the QP reads ``min ½‖z‖² + (C⁻¹ f)ᵀ z`` s.t.
+``lb ≤ C⁻ᵀ z ≤ ub``, ``lbA ≤ A C⁻ᵀ z ≤ ubA`` — the same rows with the same bounds, only in
+other variables; a row ``a`` becomes ``C⁻¹ a`` (one triangular solve for all working rows).
+DAQP gets ``H = I``, which it recognises as diagonal: its ``update`` then merely scales
+the rows (its own factorisation of a dense H costs ≈ 5× LAPACK's).
+
+**Working rows (constraint generation).** Of the ``n + m`` = 522 rows of the MPCC
+(input-increment boxes, lane slab, 16 friction facets, rear-end bound and state boxes
+per stage) only a few dozen are ever near their bounds; transforming and normalising all
+of them costs ~20× the solve. With ``screen`` on (default), DAQP sees a *working set* of
+rows: those active at the previous solve (moved one stage earlier), those violated at
+the linearisation point ``w = 0`` and at the unconstrained minimiser ``w = −H⁻¹ f``.
+After each solve every row left out is checked at the solution; violated ones (beyond
+``tol``) join the working set and DAQP solves again, warm-started from its active set.
+When no row is violated the working-set solution is the solution of the full QP (it is
+feasible for it, and optimal for a relaxation with the same cost: the left-out rows only
+add constraints — or, for soft rows, penalties that are zero there). After
+``max_rounds`` rounds the remaining rows are all added, so the result never depends on
+the screening, only the time. ``screen=False`` hands all rows to DAQP every time.
+
+``setup`` on the first call, ``update`` of ``f``, the rows, bounds and sense afterwards (a
+fixed row capacity, grown when needed; unused rows are zero with infinite bounds). Soft
+rows use DAQP's own soft constraints with per-row weights, which reproduce the exact
+penalty ``ρ1 σ + ½ ρ2 σ²`` of the sparse form (``w = ρ1``, ``rho = 1/ρ2``). Warm start: the
+active set of the previous solve, moved one stage earlier (receding horizon), is the
+initial working set; should DAQP reject it, the QP is solved again from a cold start, so
+a warm start only ever changes the time.
 """
 
 from __future__ import annotations
@@ -30,6 +46,7 @@ from .ocp import OcpDims, OcpQp, QpSolution, QpStatus
 _SOFT, _ACTIVE, _LOWER = 8, 1, 2
 _ITERLIMIT = -4
 _NONCONVEX = -5  # DAQP_EXIT_NONCONVEX: H not positive definite
+_MIN_CAPACITY = 64
 
 
 class DaqpSolver(QpSolver):
@@ -39,23 +56,37 @@ class DaqpSolver(QpSolver):
     ----------
     dims : OcpDims
     tol : float
-        Primal feasibility tolerance of DAQP (its dual tolerance stays at the default).
+        Primal feasibility tolerance of DAQP (its dual tolerance stays at the default);
+        also the violation above which a left-out row joins the working set.
     max_iter : int
-        Active-set iteration limit.
+        Active-set iteration limit (per DAQP solve).
     warm_start : bool
         Start from the shifted active set of the previous solve.
+    screen : bool
+        Solve on a working set of rows (module doc); False: all rows every time.
+    max_rounds : int
+        Working-set rounds before all remaining rows are added.
+
+    Attributes
+    ----------
+    last_rounds, last_rows : int
+        DAQP solves and working-set rows of the last call.
     """
 
     name = "daqp"
     condensed = True
 
-    def __init__(self, dims: OcpDims, tol: float = 1e-6, max_iter: int = 200, warm_start: bool = True):
+    def __init__(self, dims: OcpDims, tol: float = 1e-6, max_iter: int = 200,
+                 warm_start: bool = True, screen: bool = True, max_rounds: int = 4):
         super().__init__(dims, tol, max_iter)
         self.warm_start = bool(warm_start)
+        self.screen = bool(screen)
+        self.max_rounds = int(max_rounds)
         self._model: daqp.Model | None = None
         self._cqp: CondensedQp | None = None
-        self._lam: np.ndarray | None = None
-        self._weights: tuple | None = None
+        self._lam: np.ndarray | None = None  # multipliers of the last solve, all n + m rows
+        self._nrow = 0  # rows n + m; 0 until the first QP
+        self.last_rounds = self.last_rows = 0
 
     def solve(self, qp: OcpQp) -> QpSolution:
         """Condense ``qp`` (NumPy) and solve it; see :class:`~platoonmpc.qp.base.QpSolver`."""
@@ -66,103 +97,170 @@ class DaqpSolver(QpSolver):
         sol.solve_ms = 1e3 * (time.perf_counter() - t0)
         return sol
 
+    # -- structure ---------------------------------------------------------------------
+
     def _buffers(self, c: CondensedQp) -> None:
         n, m = c.n, c.m
-        self._bu, self._bl = np.empty(n + m), np.empty(n + m)
-        self._Hrev = np.empty((n, n))
-        self._M = np.empty((n + m, n))  # rows [L⁻¹; A L⁻¹] of the least-distance form
-        self._Linv, self._fz = self._M[:n], np.empty(n)
-        self._M[n:] = 0.0  # beyond a stage's inputs the rows stay zero (see _least_distance)
-        N, nu = self.dims.N, self.dims.nu
-        self._stage_rows = [(slice(t * c.row, (t + 1) * c.row), min((t + 1) * nu, n))
-                            for t in range(N + 1)]
-        sense = np.zeros(n + m, dtype=np.intc)
-        sense[n:][c.soft] = _SOFT
-        self._sense0 = sense
+        self._nrow = n + m
+        self._b = np.empty((2, n + m))  # upper, lower bound of [w; A w]
+        self._g = np.empty(n + m)       # [w; A w] at a point
+        self._zero = n + np.flatnonzero(c.zero_rows)
+        self._soft = np.zeros(n + m, dtype=np.intc)
+        self._soft[n:][c.soft] = _SOFT
+        rho, wts = np.full(n + m, 1e-6), np.zeros(n + m)
+        sel = n + np.flatnonzero(c.soft)
+        rho[sel] = 1.0 / c.rho2[:, self.dims.soft].ravel()
+        wts[sel] = c.rho1[:, self.dims.soft].ravel()
+        self._rho, self._wts = rho, wts
+        self._weights = (c.rho1.tobytes(), c.rho2.tobytes())
         # [inputs; rows] moved one stage earlier, the last stage repeated (receding horizon)
         self._shift = np.concatenate([c.shift_inputs(np.arange(n)), n + c.shift_rows(np.arange(m))])
+        self._capacity(c, _MIN_CAPACITY if self.screen else n + m)
 
-    def _set_weights(self, c: CondensedQp) -> None:
-        key = (c.rho1.tobytes(), c.rho2.tobytes())
-        if key == self._weights:
-            return
-        n = c.n
-        rho, w = np.full(n + c.m, 1e-6), np.zeros(n + c.m)
-        sel = n + np.flatnonzero(c.soft)
-        soft = self.dims.soft
-        rho[sel] = 1.0 / c.rho2[:, soft].ravel()
-        w[sel] = c.rho1[:, soft].ravel()
-        self._model.soft_weights(rho_l=rho, rho_u=rho, w_l=w, w_u=w)
-        self._weights = key
+    def _capacity(self, c: CondensedQp, k: int) -> None:
+        """(Re)allocate the working-row arrays for ``k`` rows; the model is set up anew."""
+        k = min(max(k, _MIN_CAPACITY), self._nrow)
+        self._cap = k
+        self._M = np.zeros((k, c.n))
+        self._mb = np.empty((2, k))
+        self._mb[0], self._mb[1] = np.inf, -np.inf
+        self._msense = np.zeros(k, dtype=np.intc)
+        self._mrho, self._mw = np.full(k, 1e-6), np.zeros(k)
+        self._rows = np.zeros(0, dtype=int)
+        self._model = None
 
-    def _least_distance(self, c: CondensedQp) -> bool:
-        """Write ``L⁻¹``, the rows ``[L⁻¹; A L⁻¹]`` and ``L⁻ᵀ f``; False if H is not ≻ 0."""
-        n = c.n
-        self._Hrev[:] = c.H[::-1, ::-1]  # H = J C Cᵀ J with J the reversal: L = J Cᵀ J
-        C, info = lapack.dpotrf(self._Hrev, lower=1, clean=1)
+    # -- one QP ------------------------------------------------------------------------
+
+    def _factor(self, c: CondensedQp) -> bool:
+        """Cholesky factor ``C`` of ``H`` and ``C⁻¹ f``; False if H is not ≻ 0."""
+        C, info = lapack.dpotrf(c.H, lower=1, clean=0)
         if info != 0:
             return False
-        Cinv, info = lapack.dtrtri(C, lower=1)
-        if info != 0:
-            return False
-        Li = self._Linv
-        Li[:] = Cinv.T[::-1, ::-1]
-        # rows of stage t only reach the inputs up to t (and so do their images under
-        # the lower-triangular L⁻¹): one small product per stage, half the flops of
-        # A L⁻¹ and below BLAS's threading threshold (threads stall on a busy machine)
-        for rows, k in self._stage_rows:
-            np.matmul(c.A[rows, :k], Li[:k, :k], out=self._M[n:][rows, :k])
-        np.matmul(c.f, Li, out=self._fz)
-        return True
+        self._C = C
+        self._fz, info = lapack.dtrtrs(C, c.f, lower=1)
+        return info == 0
 
-    def _sense(self) -> np.ndarray:
-        if not self.warm_start or self._lam is None:
-            return self._sense0
-        lam = self._lam.take(self._shift)
-        sense = self._sense0 | np.where(lam != 0.0, _ACTIVE, 0).astype(np.intc)
-        sense |= np.where(lam < 0.0, _LOWER, 0).astype(np.intc)
-        return sense
+    def _primal(self, z: np.ndarray) -> np.ndarray:
+        """``w = C⁻ᵀ z``."""
+        return lapack.dtrtrs(self._C, z, lower=1, trans=1)[0]
+
+    def _violated(self, c: CondensedQp, w: np.ndarray) -> np.ndarray:
+        """Indices of rows (inputs first, then ``A``) violated by more than ``tol`` at ``w``."""
+        g, (bu, bl) = self._g, self._b
+        self._g_at = w
+        g[:c.n] = w
+        np.matmul(c.A, w, out=g[c.n:])
+        return np.flatnonzero((g > bu + self.tol) | (g < bl - self.tol))
+
+    def _load(self, c: CondensedQp, rows: np.ndarray, lam: np.ndarray | None) -> int:
+        """Write the working ``rows`` into the model (set up or updated); DAQP's flag.
+
+        ``lam`` (all rows) gives the initial active set; None = cold start.
+        """
+        k, n = rows.size, c.n
+        if k > self._cap:
+            self._capacity(c, 2 * k)
+        M, old = self._M, self._rows.size
+        if k:
+            nb = int(np.searchsorted(rows, n))  # input rows first (indices sorted)
+            a = np.zeros((k, n))
+            a[np.arange(nb), rows[:nb]] = 1.0
+            a[nb:] = c.A.take(rows[nb:] - n, axis=0)
+            for i in range(k):  # rows a C⁻ᵀ, one vector solve each: OpenBLAS threads its
+                M[i] = lapack.dtrtrs(self._C, a[i], lower=1)[0]  # multi-RHS solve (ms stalls)
+            self._mb[:, :k] = self._b[:, rows]
+            sense = self._soft.take(rows)
+            if lam is not None:
+                lr = lam.take(rows)
+                sense |= (lr != 0.0).astype(np.intc) * _ACTIVE | (lr < 0.0).astype(np.intc) * _LOWER
+            self._msense[:k] = sense
+            self._mrho[:k], self._mw[:k] = self._rho.take(rows), self._wts.take(rows)
+        if old > k:
+            M[k:old] = 0.0
+            self._mb[0, k:old], self._mb[1, k:old], self._msense[k:old] = np.inf, -np.inf, 0
+            self._mrho[k:old], self._mw[k:old] = 1e-6, 0.0
+        self._rows = rows
+        if self._model is None:
+            self._model = daqp.Model()
+            self._model.settings = {"iter_limit": self.max_iter, "primal_tol": self.tol,
+                                    "eps_prox": 0.0}
+            flag, _ = self._model.setup(np.eye(n), self._fz, M, self._mb[0], self._mb[1],
+                                        self._msense)
+        else:
+            flag = self._model.update(f=self._fz, A=M, bupper=self._mb[0], blower=self._mb[1],
+                                      sense=self._msense)
+        if flag >= 0 and (k or old):
+            self._model.soft_weights(rho_l=self._mrho, rho_u=self._mrho, w_l=self._mw, w_u=self._mw)
+        return flag
 
     def solve_condensed(self, c: CondensedQp) -> QpSolution:
         """Solve a condensed QP (fast path: the caller built ``c`` in place)."""
         t0 = time.perf_counter()
         n, N, nu = c.n, self.dims.N, self.dims.nu
-        first = self._model is None
-        if first:
+        if not self._nrow or (c.rho1.tobytes(), c.rho2.tobytes()) != self._weights:
             self._buffers(c)
-        bu, bl = self._bu, self._bl
-        bu[:n], bl[:n] = c.ub, c.lb
-        bu[n:], bl[n:] = c.ubA, c.lbA
-        bu[n:][c.zero_rows], bl[n:][c.zero_rows] = np.inf, -np.inf
-        warm = not first and self.warm_start and self._lam is not None
-        sense = self._sense() if warm else self._sense0
+        b = self._b
+        b[0, :n], b[1, :n], b[0, n:], b[1, n:] = c.ub, c.lb, c.ubA, c.lbA
+        b[0, self._zero], b[1, self._zero] = np.inf, -np.inf
+        warm = self.warm_start and self._lam is not None
+        lam = self._lam.take(self._shift) if warm else None
+        solver_s, iters, rounds, exitflag = 0.0, 0, 0, _NONCONVEX
+        w = np.full(n, np.nan)
+        self._g_at = None
         t1 = time.perf_counter()
-        if not self._least_distance(c):
-            flag = _NONCONVEX
-        elif first:
-            self._model = daqp.Model()
-            self._model.settings = {"iter_limit": self.max_iter, "primal_tol": self.tol, "eps_prox": 0.0}
-            flag, _ = self._model.setup(np.eye(n), self._fz, self._M, bu, bl, sense)
-        else:
-            flag = self._model.update(f=self._fz, A=self._M, bupper=bu, blower=bl, sense=sense)
-        if flag >= 0:
-            self._set_weights(c)
-            z, _, exitflag, info = self._model.solve()
-            if warm and exitflag < 0 and exitflag != _ITERLIMIT:  # rejected warm start
-                self._model.update(sense=self._sense0)
+        if self._factor(c):
+            if not self.screen:
+                rows = np.arange(self._nrow)
+            else:  # violated at w = 0 (the linearisation point) or active last time
+                rows = np.flatnonzero((b[0] < 0.0) | (b[1] > 0.0))
+                if warm:
+                    rows = np.union1d(rows, np.flatnonzero(lam))
+            while True:
+                if rows.size == 0:  # unconstrained minimiser z = −C⁻¹ f: no DAQP call
+                    z, exitflag, info = -self._fz, 1, {"lam": np.zeros(0)}
+                    self._rows = rows
+                    w = self._primal(z)
+                    new = self._violated(c, w)
+                    if new.size == 0:
+                        break
+                    rows = new
+                rounds += 1
+                flag = self._load(c, rows, lam)
+                if flag < 0:
+                    exitflag = flag
+                    break
                 z, _, exitflag, info = self._model.solve()
-            w = self._Linv @ z
-        else:
-            w, exitflag, info = np.full(n, np.nan), flag, {"iterations": -1, "solve_time": 0.0}
+                solver_s += float(info["solve_time"])
+                iters += int(info["iterations"])
+                if lam is not None and exitflag < 0 and exitflag != _ITERLIMIT:
+                    self._model.update(sense=self._msense & _SOFT)  # rejected warm start
+                    z, _, exitflag, info = self._model.solve()
+                    solver_s += float(info["solve_time"])
+                    iters += int(info["iterations"])
+                if exitflag > 0 or exitflag == _ITERLIMIT:
+                    w = self._primal(z)
+                if exitflag <= 0 or rows.size == self._nrow:
+                    break
+                new = np.setdiff1d(self._violated(c, w), rows, assume_unique=True)
+                if new.size == 0:
+                    break
+                rows = np.arange(self._nrow) if rounds >= self.max_rounds else np.union1d(rows, new)
+                lam = np.zeros(self._nrow)
+                lam[self._rows] = info["lam"][:self._rows.size]
         t2 = time.perf_counter()
         status = (QpStatus.SOLVED if exitflag > 0 else
                   QpStatus.INACCURATE if exitflag == _ITERLIMIT else QpStatus.FAILED)
         if not np.all(np.isfinite(w)):
             status = QpStatus.FAILED
-        self._lam = info["lam"] if status == QpStatus.SOLVED else None
-        x = c.states(w)
-        sol = QpSolution(x, w.reshape(N, nu), c.slack(w), status, int(info["iterations"]),
-                         1e3 * (time.perf_counter() - t0),
-                         {"exitflag": int(exitflag), "solver_ms": 1e3 * float(info["solve_time"]),
-                          "native_ms": 1e3 * (t2 - t1), "warm": warm})
-        return sol
+        if status == QpStatus.SOLVED:
+            self._lam = np.zeros(self._nrow)
+            self._lam[self._rows] = info["lam"][:self._rows.size]
+        else:
+            self._lam = None
+        self.last_rounds, self.last_rows = rounds, int(self._rows.size)
+        g = self._g[n:] if self._g_at is w else None  # A w of the last check, if at w
+        return QpSolution(c.states(w), w.reshape(N, nu), c.slack(w, g), status, iters,
+                          1e3 * (time.perf_counter() - t0),
+                          {"exitflag": int(exitflag), "solver_ms": 1e3 * solver_s,
+                           "native_ms": 1e3 * (t2 - t1), "warm": warm, "rounds": rounds,
+                           "rows": int(self._rows.size)})
