@@ -22,7 +22,7 @@ from platoonmpc.sim.scenario import load_run_config, scenario_file
 from platoonmpc.vehicle import PAPER_CAR
 
 WARMUP = 5
-NAMES = ("road.project", "road.frame", "road.heading", "fill (NumPy)", "stage map", "condensing",
+NAMES = ("road.project_point", "road.frame", "road.heading_point", "fill (NumPy)", "stage map", "condensing",
          "qp (back-end call)", "shift (g)")
 TIMES: dict[str, list[int]] = {name: [] for name in NAMES}
 
@@ -40,7 +40,7 @@ def timed(name, fn):
 
 def instrument(ctrl: MpccController) -> None:
     """Wrap the road calls, the condensing parts and the back-end of ``ctrl``."""
-    for meth in ("project", "frame", "heading"):
+    for meth in ("project_point", "frame", "heading_point"):
         setattr(Centerline, meth, timed(f"road.{meth}", getattr(Centerline, meth)))
     c = ctrl.condenser
     c.problem.fill = timed("fill (NumPy)", c.problem.fill)

@@ -40,3 +40,18 @@ def test_fallback_without_compiler_warns_once(monkeypatch):
     assert g1 is f and g2 is f
     msgs = [w for w in caught if "no C compiler" in str(w.message)]
     assert len(msgs) == 1
+
+
+def test_buffered_call_equals_the_dm_call():
+    """Buffers in CasADi's column-major layout: same values as the DM interface."""
+    x, M = ca.SX.sym("x", 3), ca.SX.sym("M", 2, 3)
+    f = ca.Function("cg_buf_fn", [x, M], [M @ x, ca.sin(x) * x[0], x @ x.T])
+    b = codegen.Buffered(f)
+    xv, Mv = np.array([0.3, -1.2, 2.0]), np.arange(6.0).reshape(2, 3)
+    # a matrix input is given as (size2, size1) in C order, i.e. its transpose
+    outs = b(xv, Mv.T)
+    ref = f(xv, Mv)
+    np.testing.assert_allclose(outs[0], np.asarray(ref[0]).ravel(), atol=1e-15)
+    np.testing.assert_allclose(outs[1], np.asarray(ref[1]).ravel(), atol=1e-15)
+    np.testing.assert_allclose(outs[2].T, np.asarray(ref[2]), atol=1e-15)
+    assert b(2 * xv, Mv.T)[0] == pytest.approx(2 * np.asarray(ref[0]).ravel())  # reusable

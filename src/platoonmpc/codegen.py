@@ -21,6 +21,7 @@ import warnings
 from pathlib import Path
 
 import casadi as ca
+import numpy as np
 
 _LOCK = threading.Lock()
 _WARNED = False
@@ -95,3 +96,32 @@ def compiled(fn: ca.Function) -> ca.Function:
                 return fn
             os.replace(out, lib)  # atomic: concurrent builders never see a partial file
     return ca.external(fn.name(), str(lib))
+
+
+class Buffered:
+    """``fn`` called through persistent NumPy buffers (CasADi's buffer interface).
+
+    Converting NumPy arrays to and from ``DM`` costs ~30 µs per call, far more than a small
+    compiled evaluation (≈ 0.3 µs for the shift model). Inputs and outputs are arrays of
+    shape ``(size2, size1)`` in C order (= CasADi's column-major layout; vectors are 1-D).
+    ``__call__(*args)`` copies the arguments in, evaluates and returns the output arrays
+    (overwritten by the next call).
+    """
+
+    def __init__(self, fn: ca.Function):
+        def shape(s1, s2):
+            return (s1,) if s2 == 1 else (s2, s1)
+        self.fn = fn
+        self.inputs = [np.zeros(shape(fn.size1_in(i), fn.size2_in(i))) for i in range(fn.n_in())]
+        self.outputs = [np.zeros(shape(fn.size1_out(i), fn.size2_out(i))) for i in range(fn.n_out())]
+        self._buf, self._eval = fn.buffer()
+        for i, arr in enumerate(self.inputs):
+            self._buf.set_arg(i, memoryview(arr))
+        for i, arr in enumerate(self.outputs):
+            self._buf.set_res(i, memoryview(arr))
+
+    def __call__(self, *args) -> list[np.ndarray]:
+        for dst, src in zip(self.inputs, args):
+            dst[...] = src
+        self._eval()
+        return self.outputs

@@ -77,6 +77,18 @@ def test_single_point_paths_match_the_vectorised_ones(road):
     for k in range(s.size):
         for one, many in zip(road.project(pts[k][None], guess[k:k + 1]), batch):
             assert one[0] == pytest.approx(many[k], abs=1e-9)
+        point = road.project_point(pts[k, 0], pts[k, 1], guess[k])  # the controller's path
+        for one, many in zip(point, batch):
+            assert one == pytest.approx(many[k], abs=1e-9)
+        assert road.heading_point(s[k]) == pytest.approx(fr.heading[k], abs=1e-12)
         for one, many in zip(road.frame(s[k:k + 1]), fr):
             np.testing.assert_allclose(one[0], many[k], rtol=0, atol=1e-12)
         assert road.heading(s[k]) == pytest.approx(fr.heading[k], abs=1e-12)
+
+
+def test_point_projection_falls_back_to_global_search():
+    """A warm start on the wrong side of the loop still finds the nearest point."""
+    s_true = 100.0
+    p = CIRCLE.position(s_true) + 1.0 * CIRCLE.normal(s_true)
+    s, e_c, _ = CIRCLE.project_point(p[0], p[1], s_true + CIRCLE.length / 2, max_iter=2)
+    assert s == pytest.approx(s_true, abs=1e-6) and e_c == pytest.approx(1.0, abs=1e-6)

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..codegen import Buffered, compiled
 from ..qp import QpStatus
 from ..vehicle.nominal import NominalModel
 from ..vehicle.params import VehicleParams
@@ -144,7 +145,7 @@ class RecedingHorizonController:
             if gp_mean_in_model and residual is None:
                 residual = gp.mean_expr
         self.residual = residual
-        self._g = augmented_step(params, cfg.Ts, cfg.n_sub, residual)
+        self._g = Buffered(compiled(augmented_step(params, cfg.Ts, cfg.n_sub, residual)))
         self._lagged = residual_kind(residual) == "lagged"  # g also takes u_prev
         lim = cfg.limits
         self.u_lb = np.array([params.D_min, -params.delta_max, 0.0])
@@ -185,23 +186,22 @@ class RecedingHorizonController:
         self.xbar[:-1] = self.xbar[1:]
         self.ubar[:-1] = self.ubar[1:]
         args = (self.xbar[-2], self.ubar[-1]) + ((self.ubar[-2],) if self._lagged else ())
-        self.xbar[-1] = np.asarray(self._g(*args)).ravel()
+        self.xbar[-1] = self._g(*args)[0]
 
     def _inject(self, state6: np.ndarray, reference) -> tuple[float, float, float]:
         """Measured state at node 0, its progress projected with the plan's as guess."""
-        fr = reference.project(np.asarray(state6[:2])[None, :], s_guess=np.array([self.xbar[0, 6]]))
-        s0 = float(fr.s[0])
+        s0, e_c, e_l = reference.project_point(state6[0], state6[1], self.xbar[0, 6])
         if reference.closed:  # projection wraps into [0, L); the plan's progress does not
             L, guess = reference.length, float(self.xbar[0, 6])
             s0 = guess + (s0 - guess + L / 2) % L - L / 2
         x0 = np.empty(NX)
         x0[:6], x0[6] = state6, s0
-        phi = float(reference.heading(np.array([s0]))[0])
+        phi = reference.heading_point(s0)
         x0[2] += 2 * np.pi * np.round((phi - x0[2]) / (2 * np.pi))  # ψ on Φ's branch
         # keep the plan's headings on the same branch as node 0
         self.xbar[1:, 2] += 2 * np.pi * np.round((x0[2] - self.xbar[0, 2]) / (2 * np.pi))
         self.xbar[0] = x0
-        return s0, float(fr.e_c[0]), float(fr.e_l[0])
+        return s0, e_c, e_l
 
     def _bounds(self, ctx: Context, need_frame: bool):
         """Lane margin and rear-end bound of this step, with the GP layer's tightening.

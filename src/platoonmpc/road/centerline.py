@@ -332,6 +332,32 @@ class Centerline:
             s[s >= self._fit.length] = 0.0   # -1e-17 % L rounds to L
         return Frenet(s.reshape(shape), e_c.reshape(shape), e_l.reshape(shape))
 
+    def project_point(self, x: float, y: float, s_guess: float, *, max_iter: int = 12,
+                      tol: float = 1e-4, max_step: float = 10.0) -> tuple[float, float, float]:
+        """:meth:`project` of one point [m] warm-started at ``s_guess`` [m], in floats.
+
+        The controller's per-step call: the same Newton iteration (same operations and
+        rounding) without NumPy's per-call overhead; falls back to :meth:`project` (global
+        search) if the warm start does not converge. Returns ``(s, e_c, e_l)`` [m].
+        """
+        s, e_c, e_l, ok = self._newton_point(float(x), float(y), float(s_guess), max_iter,
+                                             tol, max_step)
+        if not ok:
+            fr = self.project(np.array([[x, y]]), np.array([s_guess]), max_iter=max_iter,
+                              tol=tol, max_step=max_step)
+            return float(fr.s[0]), float(fr.e_c[0]), float(fr.e_l[0])
+        if self._fit.closed:
+            s = s % self._fit.length
+            if s >= self._fit.length:  # -1e-17 % L rounds to L
+                s = 0.0
+        return s, e_c, e_l
+
+    def heading_point(self, s: float) -> float:
+        """:meth:`heading` [rad] at one progress ``s`` [m], in floats."""
+        red, lap = self._fit.reduce_point(float(s))
+        head = self._fit.eval_point(red)[2]
+        return head if lap is None else head + lap * self._fit.turn
+
     def _global_guess(self, pts: np.ndarray) -> np.ndarray:
         _, idx = self._tree.query(pts.T)
         return idx * self._fit.h
