@@ -104,7 +104,11 @@ class DaqpSolver(QpSolver):
         self._nrow = n + m
         self._b = np.empty((2, n + m))  # upper, lower bound of [w; A w]
         self._g = np.empty(n + m)       # [w; A w] at a point
+        self._bt = np.empty((2, n + m))  # bounds widened by tol (violation test)
+        self._hit, self._low = np.empty(n + m, dtype=bool), np.empty(n + m, dtype=bool)
         self._zero = n + np.flatnonzero(c.zero_rows)
+        self._unbounded = np.array([[np.inf], [-np.inf]])
+        self._tol = np.array([[self.tol], [-self.tol]])
         self._soft = np.zeros(n + m, dtype=np.intc)
         self._soft[n:][c.soft] = _SOFT
         rho, wts = np.full(n + m, 1e-6), np.zeros(n + m)
@@ -146,11 +150,14 @@ class DaqpSolver(QpSolver):
 
     def _violated(self, c: CondensedQp, w: np.ndarray) -> np.ndarray:
         """Indices of rows (inputs first, then ``A``) violated by more than ``tol`` at ``w``."""
-        g, (bu, bl) = self._g, self._b
+        g, bt, hit, low = self._g, self._bt, self._hit, self._low
         self._g_at = w
         g[:c.n] = w
         np.matmul(c.A, w, out=g[c.n:])
-        return np.flatnonzero((g > bu + self.tol) | (g < bl - self.tol))
+        np.greater(g, bt[0], out=hit)
+        np.less(g, bt[1], out=low)
+        hit |= low
+        return np.flatnonzero(hit)
 
     def _load(self, c: CondensedQp, rows: np.ndarray, lam: np.ndarray | None) -> int:
         """Write the working ``rows`` into the model (set up or updated); DAQP's flag.
@@ -201,7 +208,8 @@ class DaqpSolver(QpSolver):
             self._buffers(c)
         b = self._b
         b[0, :n], b[1, :n], b[0, n:], b[1, n:] = c.ub, c.lb, c.ubA, c.lbA
-        b[0, self._zero], b[1, self._zero] = np.inf, -np.inf
+        b[:, self._zero] = self._unbounded
+        np.add(b, self._tol, out=self._bt)
         warm = self.warm_start and self._lam is not None
         lam = self._lam.take(self._shift) if warm else None
         solver_s, iters, rounds, exitflag = 0.0, 0, 0, _NONCONVEX
@@ -212,9 +220,10 @@ class DaqpSolver(QpSolver):
             if not self.screen:
                 rows = np.arange(self._nrow)
             else:  # violated at w = 0 (the linearisation point) or active last time
-                rows = np.flatnonzero((b[0] < 0.0) | (b[1] > 0.0))
+                mask = (b[0] < 0.0) | (b[1] > 0.0)
                 if warm:
-                    rows = np.union1d(rows, np.flatnonzero(lam))
+                    mask |= lam != 0.0
+                rows = np.flatnonzero(mask)
             while True:
                 if rows.size == 0:  # unconstrained minimiser z = −C⁻¹ f: no DAQP call
                     z, exitflag, info = -self._fz, 1, {"lam": np.zeros(0)}
@@ -250,7 +259,7 @@ class DaqpSolver(QpSolver):
         t2 = time.perf_counter()
         status = (QpStatus.SOLVED if exitflag > 0 else
                   QpStatus.INACCURATE if exitflag == _ITERLIMIT else QpStatus.FAILED)
-        if not np.all(np.isfinite(w)):
+        if not np.isfinite(w @ w):
             status = QpStatus.FAILED
         if status == QpStatus.SOLVED:
             self._lam = np.zeros(self._nrow)
