@@ -15,6 +15,7 @@ Subclasses implement ``step``: the SQP/RTI with QPs
 from __future__ import annotations
 
 import logging
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -32,6 +33,7 @@ from .stage import n_rows
 from .uncertainty import rear_end_margin
 
 log = logging.getLogger(__name__)
+_TWO_PI = 2.0 * math.pi
 SLACK_EVENT = 1e-4  # a step whose largest soft-row violation exceeds this is counted [row units]
 
 
@@ -151,6 +153,10 @@ class RecedingHorizonController:
         self.u_lb = np.array([params.D_min, -params.delta_max, 0.0])
         self.u_ub = np.array([params.D_max, params.delta_max, lim.v_theta_max])
         self.n_rows = n_rows(cfg)
+        self._no_margin = np.zeros(cfg.N + 1)  # read-only defaults of _bounds
+        self._no_front = np.full(cfg.N + 1, NO_FRONT)
+        self._no_margin.setflags(write=False)
+        self._no_front.setflags(write=False)
         self.xbar: np.ndarray | None = None
         self.ubar = np.zeros((cfg.N, NU))
         self.u_prev = np.zeros(NU)
@@ -194,13 +200,15 @@ class RecedingHorizonController:
         if reference.closed:  # projection wraps into [0, L); the plan's progress does not
             L, guess = reference.length, float(self.xbar[0, 6])
             s0 = guess + (s0 - guess + L / 2) % L - L / 2
-        x0 = np.empty(NX)
+        x0 = self.xbar[0]
+        psi_plan = float(x0[2])
         x0[:6], x0[6] = state6, s0
         phi = reference.heading_point(s0)
-        x0[2] += 2 * np.pi * np.round((phi - x0[2]) / (2 * np.pi))  # ψ on Φ's branch
-        # keep the plan's headings on the same branch as node 0
-        self.xbar[1:, 2] += 2 * np.pi * np.round((x0[2] - self.xbar[0, 2]) / (2 * np.pi))
-        self.xbar[0] = x0
+        psi = float(state6[2])
+        x0[2] = psi = psi + _TWO_PI * round((phi - psi) / _TWO_PI)  # ψ on Φ's branch
+        turns = round((psi - psi_plan) / _TWO_PI)
+        if turns:  # keep the plan's headings on the same branch as node 0
+            self.xbar[1:, 2] += _TWO_PI * turns
         return s0, e_c, e_l
 
     def _bounds(self, ctx: Context, need_frame: bool):
@@ -227,7 +235,7 @@ class RecedingHorizonController:
             Wall time of the layer [ms].
         """
         N, lim = self.cfg.N, self.cfg.limits
-        margin = np.zeros(N + 1) if ctx.lane_margin is None else np.asarray(ctx.lane_margin, float)
+        margin = self._no_margin if ctx.lane_margin is None else np.asarray(ctx.lane_margin, float)
         frame = ctx.reference.frame(self.xbar[:, 6]) if need_frame or self.gp_layer is not None else None
         tight: Tightening | None = None
         gp_ms = 0.0
@@ -237,7 +245,7 @@ class RecedingHorizonController:
             margin = np.maximum(margin, tight.lane_margin_m)
             gp_ms = 1e3 * (time.perf_counter() - tg)
         if ctx.front_s is None:
-            s_max = np.full(N + 1, NO_FRONT)
+            s_max = self._no_front
         else:
             sig_front = 0.0 if ctx.front_sigma is None else np.asarray(ctx.front_sigma, float)
             sig_ego = 0.0 if tight is None else tight.sigma_s
@@ -248,8 +256,9 @@ class RecedingHorizonController:
     def _admissible(self, u: np.ndarray) -> bool:
         """Finite and inside the input box (to round-off)."""
         p, eps = self.params, 1e-6
-        return bool(np.all(np.isfinite(u)) and p.D_min - eps <= u[0] <= p.D_max + eps
-                    and abs(u[1]) <= p.delta_max + eps)
+        D, delta, v_theta = (float(v) for v in u)
+        return (math.isfinite(D + delta + v_theta) and p.D_min - eps <= D <= p.D_max + eps
+                and abs(delta) <= p.delta_max + eps)
 
     def _fallback(self) -> tuple[str, np.ndarray]:
         """Shifted previous plan while it lasts, then a rate-limited braking command."""
