@@ -28,7 +28,8 @@ def test_closed_loop_cost_hand_computed():
 def test_bench_backend_reports_percentiles():
     r = bench_backend("daqp", "single-lap", duration_s=1.5)
     assert r["step_ms"]["max"] >= r["step_ms"]["p99"] >= r["step_ms"]["median"] >= 0.0
-    assert r["qp_solver_ms"]["median"] <= r["qp_ms"]["median"]  # inside the wall time
+    assert r["qp_solver_ms"]["median"] <= r["qp_native_ms"]["median"] <= r["qp_ms"]["median"]
+    assert 0.0 <= r["solver_calls_zero_fraction"] <= 1.0
     assert r["qp_failures"] == 0 and r["closed_loop_cost"] > 0
 
 

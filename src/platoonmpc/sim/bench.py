@@ -4,8 +4,10 @@ Shared by ``platoonmpc bench`` and ``benchmarks/bench_controller.py``. On each s
 (``single-lap``, ``single-braking``, dual-track plant) every QP back-end runs the same RTI
 closed loop, and the IPOPT NMPC (:mod:`platoonmpc.mpc.nmpc`) runs it once more. Reported,
 as median / p99 / max [ms] after the first ``WARMUP_STEPS`` steps: the whole controller
-step, the back-end call (wall, including data transfer), the time the back-end itself
-reports (DAQP, OSQP; HPIPM through CasADi reports none) and the QP build; for the NMPC its
+step, the back-end call (wall, including data transfer), its numerical part (DAQP:
+factorisation, working-set rows, solver calls and row checks; OSQP: update + solve), the
+time the solver itself reports (DAQP, OSQP; HPIPM through CasADi reports none; 0 for a
+DAQP step whose unconstrained minimiser is feasible) and the QP build; for the NMPC its
 step. Quality: contouring RMS [m] and :func:`closed_loop_cost` of both controllers, whose
 ratio is ``rti_vs_nmpc_cost_ratio``.
 """
@@ -55,10 +57,14 @@ def _stats(v: np.ndarray) -> dict:
 
 
 class _SolverClock:
-    """A QP back-end that also accumulates the solve time the back-end reports."""
+    """A QP back-end that also accumulates the solve time the back-end reports, the time
+    of its numerical part (``native_ms``: for DAQP the factorisation, working-set rows,
+    solves and checks; NaN where not reported) and its solver calls (``rounds``)."""
 
     def __init__(self, solver):
-        self._solver, self.condensed, self.ms = solver, solver.condensed, 0.0
+        self._solver, self.condensed = solver, solver.condensed
+        self.ms = self.native_ms = 0.0
+        self.rounds = 0
 
     def solve(self, qp):
         return self._record(self._solver.solve(qp))
@@ -68,6 +74,8 @@ class _SolverClock:
 
     def _record(self, sol):
         self.ms += sol.info.get("solver_ms", np.nan)
+        self.native_ms += sol.info.get("native_ms", np.nan)
+        self.rounds += sol.info.get("rounds", 1)
         return sol
 
     def __getattr__(self, name):
@@ -78,7 +86,8 @@ class _Instrumented:
     """RTI controller whose back-end-reported QP time is collected per step."""
 
     def __init__(self, ctrl):
-        self._ctrl, self.clock, self.solver_ms = ctrl, _SolverClock(ctrl.solver), []
+        self._ctrl, self.clock = ctrl, _SolverClock(ctrl.solver)
+        self.solver_ms, self.native_ms, self.rounds = [], [], []
         ctrl.solver = self.clock
 
     @property
@@ -88,7 +97,10 @@ class _Instrumented:
     def step(self, *args):
         res = self._ctrl.step(*args)
         self.solver_ms.append(self.clock.ms)
-        self.clock.ms = 0.0
+        self.native_ms.append(self.clock.native_ms)
+        self.rounds.append(self.clock.rounds)
+        self.clock.ms = self.clock.native_ms = 0.0
+        self.clock.rounds = 0
         return res
 
 
@@ -119,11 +131,14 @@ def bench_backend(backend: str, scenario: str, duration_s: float | None, gp: boo
     out = {"scenario": scenario, **_quality(log, ref, run),
            "step_ms": _stats(log["step_ms"][sl]), "qp_ms": _stats(log["qp_ms"][sl]),
            "qp_solver_ms": _stats(np.array(ctrl.solver_ms)[sl]),
+           "qp_native_ms": _stats(np.array(ctrl.native_ms)[sl]),
+           "solver_calls_zero_fraction": float(np.mean(np.array(ctrl.rounds)[sl] == 0)),
            "build_ms": _stats(log["build_ms"][sl]), "gp_ms": _stats(log["gp_ms"][sl]),
            "qp_iter_median": float(np.median(log["qp_iter"][sl])),
            "qp_failures": int(counters.get("qp_failures", 0)),
            "samples": {k: log[k][sl].tolist() for k in ("step_ms", "qp_ms", "gp_ms")}}
     out["samples"]["qp_solver_ms"] = ctrl.solver_ms[WARMUP_STEPS:]
+    out["samples"]["qp_native_ms"] = ctrl.native_ms[WARMUP_STEPS:]
     return out
 
 
@@ -161,12 +176,15 @@ def run_bench(quick: bool = False, backends=BACKENDS, scenarios=SCENARIOS) -> di
     out_b = {}
     for b in (*backends, GP_ROW):
         runs = [per[sc]["backends"][b] for sc in scenarios]
-        st, qp, solver, gp = (_pooled(runs, k) for k in ("step_ms", "qp_ms", "qp_solver_ms", "gp_ms"))
-        out_b[b] = {"step_ms": st, "qp_ms": qp, "qp_solver_ms": solver, "gp_ms": gp,
+        st, qp, solver, native, gp = (_pooled(runs, k) for k in (
+            "step_ms", "qp_ms", "qp_solver_ms", "qp_native_ms", "gp_ms"))
+        out_b[b] = {"step_ms": st, "qp_ms": qp, "qp_solver_ms": solver, "qp_native_ms": native,
+                    "gp_ms": gp,
                     "gp_ms_median": gp["median"],
                     "step_ms_median": st["median"], "step_ms_p99": st["p99"],
                     "qp_ms_median": qp["median"], "qp_ms_p99": qp["p99"],
-                    "qp_solver_ms_median": solver["median"], "qp_solver_ms_p99": solver["p99"]}
+                    "qp_solver_ms_median": solver["median"], "qp_solver_ms_p99": solver["p99"],
+                    "qp_native_ms_median": native["median"], "qp_native_ms_p99": native["p99"]}
     nm_step = _pooled([per[sc]["nmpc"] for sc in scenarios], "step_ms")
     ratios = {sc: per[sc]["rti_vs_nmpc_cost_ratio"] for sc in scenarios}
     ratios["worst"] = max(ratios.values())
@@ -191,17 +209,24 @@ def format_table(res: dict) -> str:
     lines = []
     for sc, r in res["scenarios"].items():
         lines.append(f"{sc + ':':15s} steps  {'step ms med/p99/max':>20s}  {'QP wall ms':>20s}  "
-                     f"{'QP solver-reported':>20s}  iter  e_c RMS m  closed-loop cost")
+                     f"{'QP numerical part':>20s}  {'QP solver-reported':>20s}  iter  e_c RMS m  "
+                     "closed-loop cost")
         for name, b in r["backends"].items():
             lines.append(f"  {name:13s} {b['steps']:5d}  {_ms(b['step_ms'])}  {_ms(b['qp_ms'])}  "
-                         f"{_ms(b['qp_solver_ms'])}  {b['qp_iter_median']:4.0f}  "
+                         f"{_ms(b['qp_native_ms'])}  {_ms(b['qp_solver_ms'])}  "
+                         f"{b['qp_iter_median']:4.0f}  "
                          f"{b['contouring_rms_m']:9.4f}  {b['closed_loop_cost']:.6g}")
         n = r["nmpc"]
         lines.append(f"  {'nmpc (ipopt)':13s} {n['steps']:5d}  {_ms(n['step_ms'])}  {'':20s}  "
-                     f"{'':20s}  {n['nlp_iter_median']:4.0f}  {n['contouring_rms_m']:9.4f}  "
+                     f"{'':20s}  {'':20s}  {n['nlp_iter_median']:4.0f}  "
+                     f"{n['contouring_rms_m']:9.4f}  "
                      f"{n['closed_loop_cost']:.6g}")
         lines.append(f"  RTI/NMPC cost ratio {r['rti_vs_nmpc_cost_ratio']:.4f}, NMPC/RTI step "
                      f"time {r['speedup_vs_nmpc']:.1f}x")
+        if RTI_REFERENCE in r["backends"]:
+            zero = r["backends"][RTI_REFERENCE]["solver_calls_zero_fraction"]
+            lines.append(f"  {RTI_REFERENCE}: {100 * zero:.0f} % of steps needed no solver call "
+                         "(the unconstrained minimiser violated no row)")
     lines.append(f"worst cost ratio {res['rti_vs_nmpc_cost_ratio']['worst']:.4f}; smallest "
                  f"speed-up {res['speedup_vs_nmpc']:.1f}x; NMPC step median "
                  f"{res['nmpc_step_ms_median']:.2f} ms")
