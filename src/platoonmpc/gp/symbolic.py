@@ -13,11 +13,28 @@ kernel vector k_j(z) = [k_j(z_s, u_m)]_m (SE-ARD, eq. of :mod:`platoonmpc.gp.spa
 
 All three take the kernel vectors of :func:`kernel_vectors` so that building them together
 evaluates each exponential once.
+
+**Batched form (the controller's GP layer).** Over N points the same quantities are two
+BLAS products and one vectorised exponential (:func:`kernel_exponents`,
+:func:`product_factors`) followed by a few scalar operations per point
+(:func:`posterior_from_products`): with w_ji = 1/(z_scale,i ℓ_ji)² and the inducing
+points in z units c_m = z_mean + z_scale ⊙ u_m,
+
+    log k_jm(z) = log σ²_f,j − ½ Σ_i w_ji (z_i − c_mi)²
+                = Σ_i (−½ w_ji) z_i² + Σ_i (w_ji c_mi) z_i + (log σ²_f,j − ½ Σ_i w_ji c²_mi),
+
+linear in [z, z², 1], so all 3 M exponents of a point are one row of a matrix product; and
+v_j = k_jᵀ [R_j | α_j | α_j ⊙ U] gives ‖R_jᵀ k_j‖² = k_jᵀ W_j k_j (first M entries),
+s_j = k_jᵀ α_j and t_j = Uᵀ(α_j ⊙ k_j), from which
+
+    μ_j = y_mean,j + y_scale,j s_j,   ∂μ_j/∂z = −(y_scale,j / z_scale) ⊙ (z_s s_j − t_j) / ℓ²_j,
+    σ²_j = y²_scale,j max(σ²_f,j − ‖R_jᵀ k_j‖², 0).
 """
 
 from __future__ import annotations
 
 import casadi as ca
+import numpy as np
 
 
 def kernel_vectors(gp, z) -> list:
@@ -61,3 +78,47 @@ def var_expr(gp, z, kvec=None):
         rows.append(gp.y_scale_[j] ** 2 * ca.fmax(gp.signal_var_[j] - ca.sumsqr(kt), 0.0))
     return ca.vertcat(*rows)
 
+
+
+def kernel_exponents(gp, sel, n_cols: int) -> np.ndarray:
+    """G ((2 n_cols + 1) × (n_out M)) with log k_jm(z) = [c, c ⊙ c, 1] G[:, j M + m].
+
+    ``c`` is a row of ``n_cols`` numbers holding z at the columns ``sel`` (the other
+    columns get zero rows); see the module notes ("batched form").
+    """
+    sel = np.asarray(sel)
+    U, ls = np.asarray(gp.inducing_, float), np.asarray(gp.lengthscales_, float)
+    M, n_out = U.shape[0], ls.shape[0]
+    w = 1.0 / (gp.z_scale_[None, :] * ls) ** 2                 # (n_out, d)
+    c = gp.z_mean_ + gp.z_scale_ * U                            # (M, d): inducing points, z units
+    G = np.zeros((2 * n_cols + 1, n_out * M))
+    for j in range(n_out):
+        cols = slice(j * M, (j + 1) * M)
+        G[sel, cols] = (w[j] * c).T
+        G[n_cols + sel, cols] = -0.5 * w[j][:, None]
+        G[2 * n_cols, cols] = np.log(gp.signal_var_[j]) - 0.5 * (w[j] * c * c).sum(axis=1)
+    return G
+
+
+def product_factors(gp) -> np.ndarray:
+    """C (n_out, M, M + 1 + d): C_j = [R_j | α_j | α_j ⊙ U] (R_j lower, W_j = R_j R_jᵀ)."""
+    R = np.array([Rt.T for Rt in gp.variance_factors()])
+    a = np.asarray(gp.alpha_, float)[:, :, None]
+    return np.concatenate([R, a, a * gp.inducing_[None]], axis=2)
+
+
+def posterior_from_products(gp, z, s, t, q=None):
+    """μ (n_out×1), J = ∂μ/∂z (n_out×d) and, given q_j = ‖R_jᵀ k_j‖², the latent variance.
+
+    ``s`` (n_out), ``t`` (n_out × d) and ``q`` (n_out) are the entries of v_j of the
+    module notes ("batched form"), as SX; returns ``(mu, J, var)`` (``var`` None without q).
+    """
+    zs = (z - ca.DM(gp.z_mean_)) / ca.DM(gp.z_scale_)
+    mu, rows, var = [], [], []
+    for j in range(len(gp.signal_var_)):
+        mu.append(gp.y_mean_[j] + gp.y_scale_[j] * s[j])
+        coef = -gp.y_scale_[j] / (gp.z_scale_ * gp.lengthscales_[j] ** 2)
+        rows.append((ca.DM(coef) * (zs * s[j] - t[j, :].T)).T)
+        if q is not None:
+            var.append(gp.y_scale_[j] ** 2 * ca.fmax(gp.signal_var_[j] - q[j], 0.0))
+    return ca.vertcat(*mu), ca.vertcat(*rows), (ca.vertcat(*var) if q is not None else None)

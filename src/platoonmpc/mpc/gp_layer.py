@@ -48,8 +48,6 @@ from __future__ import annotations
 
 import hashlib
 from pathlib import Path
-from typing import NamedTuple
-
 import casadi as ca
 import numpy as np
 
@@ -58,7 +56,7 @@ from ..gp.data import nominal_fingerprint
 from ..gp.defaults import default_model_path
 from ..gp.files import GPModelError
 from ..gp.sparse import SparseGP
-from ..gp.symbolic import jacobian_expr, kernel_vectors, mean_expr
+from ..gp.symbolic import kernel_exponents, posterior_from_products, product_factors
 from ..vehicle.nominal import NominalModel, dynamics_expr, rk4_expr
 from ..vehicle.params import VehicleParams
 from .model import regressor
@@ -67,11 +65,15 @@ from .uncertainty import lqr_gain
 
 NV, NI, ND = 6, 2, 3  # vehicle states, physical inputs, GP outputs
 NA = NV + NI          # augmented deviation ξ = [x − x̄; u_prev − ū_prev]
+NCOL = 13             # stage column [x̄_t (7); ū_t (3); ū_t−1 (3)]
 B_D6 = np.vstack([np.zeros((3, 3)), np.eye(3)])
 
 
-class Tightening(NamedTuple):
+class Tightening:
     """Outcome of the layer at nodes t = 0 … N (node 0: the measured state).
+
+    The fields are read-only views of one private copy of the layer's output buffer
+    (computed on access; the layer's next call does not change them).
 
     Attributes
     ----------
@@ -89,22 +91,67 @@ class Tightening(NamedTuple):
     A_p : ndarray (N, 6, 2)
         ∂x⁺/∂u_prev = B_d J_t S_p (zero for the paper's regressor).
     Sigma_xi : ndarray (N+1, 8, 8)
-        Covariance of the augmented deviation [x − x̄; u_prev − ū_prev] (module notes).
+        Covariance of the augmented deviation [x − x̄; u_prev − ū_prev] (module notes),
+        exactly symmetric.
     gp_rows : ndarray (N, 24)
         [μ_GP(z̄_t); J_t row-major, 3 × 7 in the lagged z's columns] per stage: the
         ``P_GP`` rows of :mod:`~platoonmpc.mpc.stage`.
     """
 
-    Sigma: np.ndarray
-    lane_margin_m: np.ndarray
-    sigma_s: np.ndarray
-    var_d: np.ndarray
-    A_x: np.ndarray
-    A_u: np.ndarray
-    K: np.ndarray
-    A_p: np.ndarray
-    Sigma_xi: np.ndarray
-    gp_rows: np.ndarray
+    _fields = ("Sigma", "lane_margin_m", "sigma_s", "var_d", "A_x", "A_u", "K", "A_p",
+               "Sigma_xi", "gp_rows")
+    __slots__ = ("_raw", "_at", "_N")
+
+    def __init__(self, raw: np.ndarray, at: dict, N: int):
+        raw.flags.writeable = False
+        self._raw, self._at, self._N = raw, at, N
+
+    def _part(self, name, shape):
+        o, n = self._at[name]
+        return self._raw[o:o + n].reshape(shape)
+
+    def _stage_mat(self, name, r, c):   # column-major stage blocks -> (N, r, c)
+        return self._part(name, (self._N, c, r)).transpose(0, 2, 1)
+
+    @property
+    def Sigma_xi(self):   # symmetric: column-major = row-major
+        return self._part("S", (self._N + 1, NA, NA))
+
+    @property
+    def Sigma(self):
+        return self.Sigma_xi[:, :NV, :NV]
+
+    @property
+    def lane_margin_m(self):
+        return self._part("lane", (self._N + 1,))
+
+    @property
+    def sigma_s(self):
+        return self._part("sig_s", (self._N + 1,))
+
+    @property
+    def var_d(self):
+        return self._part("var", (self._N, ND))
+
+    @property
+    def gp_rows(self):
+        return self._part("rows", (self._N, 24))
+
+    @property
+    def A_x(self):
+        return self._stage_mat("A_x", NV, NV)
+
+    @property
+    def A_u(self):
+        return self._stage_mat("A_u", NV, NI)
+
+    @property
+    def A_p(self):
+        return self._stage_mat("A_p", NV, NI)
+
+    @property
+    def K(self):
+        return self._stage_mat("K", NI, NV)
 
 
 def model_file(gs: GpSettings) -> dict[str, str]:
@@ -189,35 +236,65 @@ class GpLayer:
             self.var_nu = gp.noise_var_ * gp.y_scale_**2
         else:
             self.var_nu = np.asarray(gs.process_noise_std, float) ** 2
-        x, u, up = ca.SX.sym("x", 7), ca.SX.sym("u", 3), ca.SX.sym("u_prev", 3)
         self.lagged = gp.regressor == "lagged"
+        M, d = gp.inducing_.shape
+        self._M, nv = M, M + 1 + d          # v_j = k_jᵀ [R_j | α_j | α_j ⊙ U]
+        # stage column [x̄_t (7); ū_t (3); ū_t−1 (3)], its squares and 1: the kernel exponents
+        # of all outputs are one product with G (gp/symbolic.py, "batched form")
+        col = ca.SX.sym("col", 2 * NCOL + 1)
+        x, u, up = col[:7], col[7:10], col[10:NCOL]
         z = regressor(x, u, up, gp.regressor)
-        f = rk4_expr(lambda a, b: dynamics_expr(params, a, b), x[:NV], u[:NI], cfg.Ts, cfg.n_sub)
-        kvec, zs = kernel_vectors(gp, z)
-        mu, J = mean_expr(gp, z, kvec), jacobian_expr(gp, z, kvec, zs)
+        sel = np.nonzero(np.asarray(ca.DM(ca.jacobian(z, col))))[1]   # z's columns, in order
+        self._G = kernel_exponents(gp, sel, NCOL)
+        self._C = product_factors(gp)
+        self._Cm = np.ascontiguousarray(self._C[:, :, M:])            # mean only: [α | α ⊙ U]
+        v, q = ca.SX.sym("v", ND * nv), ca.SX.sym("q", ND)           # q_j = k_jᵀ W_j k_j
+        V = ca.reshape(v, nv, ND).T                                   # row j = v_j
+        mu, J, var = posterior_from_products(gp, z, V[:, M], V[:, M + 1:], q)
         if not self.lagged:                                   # the stage's z has 7 columns
             J = ca.horzcat(J, ca.SX.zeros(ND, NI))
         rows = ca.vertcat(mu, ca.vec(J.T))                    # P_GP of the stage
+        f = rk4_expr(lambda a, b: dynamics_expr(params, a, b), x[:NV], u[:NI], cfg.Ts, cfg.n_sub)
         BJ = ca.DM(B_D6) @ J                                  # B_d J_t
         A_x = ca.jacobian(f, x[:NV]) + BJ[:, :3] @ ca.DM(B_D6).T   # eq. (6)
         A_u = ca.jacobian(f, u[:NI]) + BJ[:, 3:5]                  # eq. (7)
         A_p = BJ[:, 5:]
         K = _scheduled_gain(self.K_grid, gs.lqr_speeds_mps, x[3], x[2])
-        col = ca.vertcat(x, u, up)
-        lin = ca.Function("gp_lin", [col], [ca.vertcat(rows, ca.vec(A_x), ca.vec(A_u),
-                                                       ca.vec(A_p), ca.vec(K), *kvec)])
-        self._R = np.array([Rt.T for Rt in gp.variance_factors()])     # lower R_j
-        self._M = gp.inducing_.shape[0]
-        self._lin = _Buffered(compiled(lin.map(N)), [(N, 13)])
+        stage = ca.Function("gp_stage", [col, v, q], [ca.densify(e) for e in (
+            rows, ca.vec(A_x), ca.vec(A_u), ca.vec(A_p), ca.vec(K), var + ca.DM(self.var_nu))],
+                            {"cse": True})
+        # one compiled call: the stage map, then recursion (8) and the margins
+        Zs, Vs = ca.MX.sym("Z", 2 * NCOL + 1, N), ca.MX.sym("V", ND * nv, N)
+        Qs = ca.MX.sym("q", ND, N)
+        Fs = ca.MX.sym("F", 10, N + 1)        # p_L (2), p_R (2), r (2), Φ, κ, p̄ (2)
+        st = stage.map(N)(Zs, Vs, Qs)
+        S, lane, sig_s = self._propagation(gs, N)(*st[1:], Fs)
+        names = ("rows", "A_x", "A_u", "A_p", "K", "var", "S", "lane", "sig_s")
+        layer = ca.Function(f"gp_layer_{N}", [Zs, Vs, Qs, Fs],
+                            [ca.densify(e) for e in (*st, S, lane, sig_s)])
+        self._Z = np.zeros((N, 2 * NCOL + 1))
+        self._Z[:, 2 * NCOL] = 1.0
+        self._E = np.zeros((N, ND * M))                          # exponents, then k_j
+        self._V = np.zeros((N, ND, nv))
+        self._q = np.zeros((N, ND))
+        self._F = np.zeros((N + 1, 10))
+        self._call = _Bound(compiled(layer), [self._Z, self._V.reshape(N, -1), self._q, self._F])
+        # views for the products (batched over the outputs j)
+        self._Ej = self._E.reshape(N, ND, M).transpose(1, 0, 2)     # (ND, N, M): k_j at z̄_t
+        self._Vj = self._V.transpose(1, 0, 2)
+        self._VR = self._V[:, :, :M]                                 # k_jᵀ R_j
+        self._at = dict(zip(names, self._call.at))
         self._mean = None
         if cfg.sqp_passes > 1:   # later passes re-linearise the mean at the new iterate
-            mean = ca.Function("gp_mean_rows", [col], [rows])    # no variance in its graph
-            self._mean = _Buffered(compiled(mean.map(N)), [(N, 13)])
-        # (iii) recursion (8) and margins at every node
-        self._prop = _Buffered(compiled(self._propagation(gs, N)),
-                               [(N, NV * NV), (N, NV * NI), (N, NV * NI), (N, NI * NV), (N, ND),
-                                (N + 1, 10)])
-        self._P = np.zeros((N, 13))
+            vm = ca.SX.sym("vm", ND * (1 + d))
+            Vm = ca.reshape(vm, 1 + d, ND).T
+            mu_m, J_m, _ = posterior_from_products(gp, z, Vm[:, 0], Vm[:, 1:])
+            if not self.lagged:
+                J_m = ca.horzcat(J_m, ca.SX.zeros(ND, NI))
+            mean = ca.Function("gp_mean_rows", [col, vm],
+                               [ca.densify(ca.vertcat(mu_m, ca.vec(J_m.T)))])
+            self._Vm = np.zeros((N, ND, 1 + d))
+            self._mean = _Bound(compiled(mean.map(N)), [self._Z, self._Vm.reshape(N, -1)])
 
     @staticmethod
     def _propagation(gs: GpSettings, N: int) -> ca.Function:
@@ -225,36 +302,43 @@ class GpLayer:
         Ap, K = ca.SX.sym("Ap", NV * NI, N), ca.SX.sym("K", NI * NV, N)
         var = ca.SX.sym("var", ND, N)
         F = ca.SX.sym("F", 10, N + 1)        # p_L (2), p_R (2), r (2), Φ, κ, p̄ (2)
-        Bd = ca.DM(np.vstack([B_D6, np.zeros((NI, ND))]))
-        S = ca.DM(np.diag(np.r_[np.square(gs.initial_std), 0.0, 0.0]))
+        # blocks of Σ_ξ = [[Σ_x, Σ_xp], [Σ_px, Σ_p]] (docs/gp.md); only upper halves are formed
+        Sx = ca.SX(ca.DM(np.diag(np.square(gs.initial_std))))
+        Sxp, Sp = ca.SX(NV, NI), ca.SX(NI, NI)
+
+        def sym(P):  # the symmetric matrix of P's upper half (P's lower half is never used)
+            return ca.triu(P) + ca.triu(P, False).T
+
         sig, lane, sig_s = [], [], []
         for t in range(N + 1):
-            if t > 0:
+            if t > 0:    # eq. (8) on ξ: A_cl = [[Ā, A_p], [−K, 0]], Ā = A_x − A_u K
                 Kt = ca.reshape(K[:, t - 1], NI, NV)
-                A = ca.vertcat(ca.horzcat(ca.reshape(Ax[:, t - 1], NV, NV)
-                                          - ca.reshape(Au[:, t - 1], NV, NI) @ Kt,
-                                          ca.reshape(Ap[:, t - 1], NV, NI)),
-                               ca.horzcat(-Kt, ca.SX.zeros(NI, NI)))
-                S = A @ S @ A.T + Bd @ ca.diag(var[:, t - 1]) @ Bd.T      # eq. (8), augmented
+                Ap_t = ca.reshape(Ap[:, t - 1], NV, NI)
+                Ab = ca.reshape(Ax[:, t - 1], NV, NV) - ca.reshape(Au[:, t - 1], NV, NI) @ Kt
+                M1 = Ab @ Sx + Ap_t @ Sxp.T                  # rows x of A_cl Σ_ξ
+                M2 = Ab @ Sxp + Ap_t @ Sp
+                Sx, Sxp, Sp = (sym(M1 @ Ab.T + M2 @ Ap_t.T) + ca.diag(ca.vertcat(0, 0, 0, var[:, t - 1])),
+                               -M1 @ Kt.T, sym(Kt @ Sx @ Kt.T))
+            S = ca.blockcat(Sx, Sxp, Sxp.T, Sp)
             f = F[:, t]
             d = f[2:4] - f[0:2]
             width = ca.norm_2(d)
             n_hat = d / width
-            sigma_n = ca.sqrt(ca.fmax(ca.bilin(S[:2, :2], n_hat, n_hat), 0.0))
+            sigma_n = ca.sqrt(ca.fmax(ca.bilin(Sx[:2, :2], n_hat, n_hat), 0.0))
             lane.append(ca.fmin(ca.fmin(gs.beta_lane * sigma_n, gs.delta_lat_max_m),
                                 0.5 * width))                                # III-B 2
             tau = ca.vertcat(ca.cos(f[6]), ca.sin(f[6]))
             nrm = ca.vertcat(-ca.sin(f[6]), ca.cos(f[6]))
             e_c = ca.dot(nrm, f[8:10] - f[4:6])
             den = ca.fmax(1 - f[7] * e_c, gs.min_denominator)
-            sig_s.append(ca.sqrt(ca.fmax(ca.bilin(S[:2, :2], tau, tau), 0.0)) / den)  # (13)
-            sig.append(ca.vec(S))
+            sig_s.append(ca.sqrt(ca.fmax(ca.bilin(Sx[:2, :2], tau, tau), 0.0)) / den)  # (13)
+            sig.append(ca.vec(ca.densify(S)))
         return ca.Function(f"gp_prop_{N}", [Ax, Au, Ap, K, var, F],
                            [ca.horzcat(*sig), ca.horzcat(*lane), ca.horzcat(*sig_s)])
 
     def __call__(self, xbar: np.ndarray, ubar: np.ndarray, frame,
                  u_prev: np.ndarray | None = None) -> Tightening:
-        """Covariances and margins along the scheduling trajectory (one step; not re-entrant).
+        """Covariances and margins along the scheduling trajectory (one step).
 
         Parameters
         ----------
@@ -268,25 +352,13 @@ class GpLayer:
             The input applied over the last step (ξ_0's u_prev); needed by a ``"lagged"``
             GP, whose stage t sees u_prev,t = ū_t−1.
         """
-        N = self.N
-        (out,) = self._lin(self._points(xbar, ubar, u_prev))
-        i = np.cumsum([0, 24, NV * NV, NV * NI, NV * NI, NI * NV])
-        rows, A_x, A_u, A_p, K = (out[:, i[k]:i[k + 1]] for k in range(5))
-        kv = out[:, i[5]:].reshape(N, ND, self._M).transpose(1, 0, 2)
-        gp = self.gp
-        quad = np.square(kv @ self._R).sum(axis=-1)                        # k_jᵀ W_j k_j
-        var_d = (gp.y_scale_[:, None] ** 2 * np.maximum(gp.signal_var_[:, None] - quad, 0.0)).T
-        var_d += self.var_nu
-        Fm = np.column_stack([frame.p_left, frame.p_right, frame.xy, frame.heading, frame.kappa,
-                              xbar[:, :2]])
-        S, lane, sig_s = self._prop(A_x, A_u, A_p, K, var_d, Fm)
-
-        def mat(a, r, c):  # column-major stage blocks -> (N, r, c)
-            return a.reshape(-1, c, r).transpose(0, 2, 1).copy()
-        S_xi = mat(S, NA, NA)
-        return Tightening(S_xi[:, :NV, :NV].copy(), lane.ravel().copy(), sig_s.ravel().copy(),
-                          var_d, mat(A_x, NV, NV), mat(A_u, NV, NI), mat(K, NI, NV),
-                          mat(A_p, NV, NI), S_xi, rows)
+        self._kernels(xbar, ubar, u_prev)
+        np.matmul(self._Ej, self._C, out=self._Vj)                  # v_j = k_jᵀ C_j
+        np.vecdot(self._VR, self._VR, out=self._q)                  # ‖R_jᵀ k_j‖² = k_jᵀ W_j k_j
+        F = self._F
+        F[:, 0:2], F[:, 2:4], F[:, 4:6] = frame.p_left, frame.p_right, frame.xy
+        F[:, 6], F[:, 7], F[:, 8:10] = frame.heading, frame.kappa, xbar[:, :2]
+        return Tightening(self._call().copy(), self._at, self.N)
 
     def mean_rows(self, xbar: np.ndarray, ubar: np.ndarray,
                   u_prev: np.ndarray | None = None) -> np.ndarray:
@@ -297,37 +369,45 @@ class GpLayer:
         """
         if self._mean is None:
             raise RuntimeError("GpLayer was built for one SQP pass; mean_rows is not compiled")
-        return self._mean(self._points(xbar, ubar, u_prev))[0]
+        self._kernels(xbar, ubar, u_prev)
+        np.matmul(self._Ej, self._Cm, out=self._Vm.transpose(1, 0, 2))
+        return self._mean().reshape(self.N, 24)
 
-    def _points(self, xbar, ubar, u_prev) -> np.ndarray:
-        """Stage columns [x̄_t; ū_t; ū_t−1] of the compiled maps."""
-        P, N = self._P, self.N
-        P[:, :7], P[:, 7:10] = xbar[:N], ubar
+    def _kernels(self, xbar, ubar, u_prev) -> None:
+        """Stage columns [x̄_t; ū_t; ū_t−1], their squares, and all kernel values k_jm(z̄_t)."""
+        Z, N = self._Z, self.N
+        Z[:, :7], Z[:, 7:10] = xbar[:N], ubar
         if self.lagged:
             if u_prev is None:
                 raise ValueError("a GP with the 'lagged' regressor needs u_prev")
-            P[0, 10:], P[1:, 10:] = u_prev, ubar[:-1]
-        return P
+            Z[0, 10:NCOL], Z[1:, 10:NCOL] = u_prev, ubar[:-1]
+        np.square(Z[:, :NCOL], out=Z[:, NCOL:2 * NCOL])
+        np.matmul(Z, self._G, out=self._E)                        # log k_jm
+        np.exp(self._E, out=self._E)
 
 
-class _Buffered:
-    """A compiled function called through persistent column-major NumPy buffers.
+class _Bound:
+    """A compiled function evaluated in place on persistent C-ordered NumPy arrays.
 
-    NumPy ↔ DM conversion costs more than these small evaluations; each input is given as
-    an array of shape ``(n_col, n_row)`` (C order = the function's column-major layout).
+    Each input array of shape ``(n_col, n_row)`` (C order = the function's column-major
+    layout) stays bound; the outputs are consecutive slices of one array (``at`` gives
+    each output's offset and size), returned by the call.
     """
 
-    def __init__(self, fn: ca.Function, in_shapes):
-        self._in = [np.zeros(shape) for shape in in_shapes]
-        self._out = [np.zeros((fn.size2_out(i), fn.size1_out(i))) for i in range(fn.n_out())]
+    def __init__(self, fn: ca.Function, inputs):
+        self._in = inputs
+        sizes = [fn.nnz_out(i) for i in range(fn.n_out())]
+        assert sizes == [fn.numel_out(i) for i in range(fn.n_out())], "dense outputs only"
+        offs = np.concatenate([[0], np.cumsum(sizes)]).astype(int)
+        self.at = [(int(o), int(n)) for o, n in zip(offs, sizes)]
+        self._out = np.zeros(int(offs[-1]))
         self._buf, self._eval = fn.buffer()
-        for i, arr in enumerate(self._in):
+        for i, arr in enumerate(inputs):
+            assert arr.flags.c_contiguous and arr.size == fn.nnz_in(i)
             self._buf.set_arg(i, memoryview(arr))
-        for i, arr in enumerate(self._out):
-            self._buf.set_res(i, memoryview(arr))
+        for i, (o, n) in enumerate(self.at):
+            self._buf.set_res(i, memoryview(self._out[o:o + n]))
 
-    def __call__(self, *args):
-        for dst, src in zip(self._in, args):
-            dst[...] = src
+    def __call__(self) -> np.ndarray:
         self._eval()
         return self._out
