@@ -65,15 +65,14 @@ from .uncertainty import lqr_gain
 
 NV, NI, ND = 6, 2, 3  # vehicle states, physical inputs, GP outputs
 NA = NV + NI          # augmented deviation ξ = [x − x̄; u_prev − ū_prev]
-NCOL = 13             # stage column [x̄_t (7); ū_t (3); ū_t−1 (3)]
 B_D6 = np.vstack([np.zeros((3, 3)), np.eye(3)])
 
 
 class Tightening:
     """Outcome of the layer at nodes t = 0 … N (node 0: the measured state).
 
-    The fields are read-only views of one private copy of the layer's output buffer
-    (computed on access; the layer's next call does not change them).
+    The fields are views of one private copy of the layer's output buffer, formed on
+    access (the layer's next call does not change them).
 
     Attributes
     ----------
@@ -103,7 +102,6 @@ class Tightening:
     __slots__ = ("_raw", "_at", "_N")
 
     def __init__(self, raw: np.ndarray, at: dict, N: int):
-        raw.flags.writeable = False
         self._raw, self._at, self._N = raw, at, N
 
     def _part(self, name, shape):
@@ -239,13 +237,16 @@ class GpLayer:
         self.lagged = gp.regressor == "lagged"
         M, d = gp.inducing_.shape
         self._M, nv = M, M + 1 + d          # v_j = k_jᵀ [R_j | α_j | α_j ⊙ U]
-        # stage column [x̄_t (7); ū_t (3); ū_t−1 (3)], its squares and 1: the kernel exponents
-        # of all outputs are one product with G (gp/symbolic.py, "batched form")
-        col = ca.SX.sym("col", 2 * NCOL + 1)
-        x, u, up = col[:7], col[7:10], col[10:NCOL]
+        # stage column [X̄_t, Ȳ_t, ψ̄_t; z̄_t (d); z̄_t ⊙ z̄_t (d); 1] with the regressor
+        # z = [v_x, v_y, ω, D, δ(, D_prev, δ_prev)] (mpc/model.py), so x̄_t is its first 6
+        # entries: the kernel exponents of all outputs are one product of its last 2d + 1
+        # entries with G (gp/symbolic.py, "batched form")
+        self._d = d
+        col = ca.SX.sym("col", 3 + 2 * d + 1)
+        x, u, up = col[:NV], col[6:8], (col[8:10] if self.lagged else None)
         z = regressor(x, u, up, gp.regressor)
-        sel = np.nonzero(np.asarray(ca.DM(ca.jacobian(z, col))))[1]   # z's columns, in order
-        self._G = kernel_exponents(gp, sel, NCOL)
+        assert ca.is_equal(z, col[3:3 + d], 1), "the regressor layout of mpc/model.py changed"
+        self._G = kernel_exponents(gp, np.arange(d), d)
         self._C = product_factors(gp)
         self._Cm = np.ascontiguousarray(self._C[:, :, M:])            # mean only: [α | α ⊙ U]
         v, q = ca.SX.sym("v", ND * nv), ca.SX.sym("q", ND)           # q_j = k_jᵀ W_j k_j
@@ -254,31 +255,38 @@ class GpLayer:
         if not self.lagged:                                   # the stage's z has 7 columns
             J = ca.horzcat(J, ca.SX.zeros(ND, NI))
         rows = ca.vertcat(mu, ca.vec(J.T))                    # P_GP of the stage
-        f = rk4_expr(lambda a, b: dynamics_expr(params, a, b), x[:NV], u[:NI], cfg.Ts, cfg.n_sub)
+        f = rk4_expr(lambda a, b: dynamics_expr(params, a, b), x, u, cfg.Ts, cfg.n_sub)
         BJ = ca.DM(B_D6) @ J                                  # B_d J_t
-        A_x = ca.jacobian(f, x[:NV]) + BJ[:, :3] @ ca.DM(B_D6).T   # eq. (6)
-        A_u = ca.jacobian(f, u[:NI]) + BJ[:, 3:5]                  # eq. (7)
+        A_x = ca.jacobian(f, x) + BJ[:, :3] @ ca.DM(B_D6).T        # eq. (6)
+        A_u = ca.jacobian(f, u) + BJ[:, 3:5]                       # eq. (7)
         A_p = BJ[:, 5:]
         K = _scheduled_gain(self.K_grid, gs.lqr_speeds_mps, x[3], x[2])
         stage = ca.Function("gp_stage", [col, v, q], [ca.densify(e) for e in (
             rows, ca.vec(A_x), ca.vec(A_u), ca.vec(A_p), ca.vec(K), var + ca.DM(self.var_nu))],
                             {"cse": True})
         # one compiled call: the stage map, then recursion (8) and the margins
-        Zs, Vs = ca.MX.sym("Z", 2 * NCOL + 1, N), ca.MX.sym("V", ND * nv, N)
+        Zs, Vs = ca.MX.sym("Z", 3 + 2 * d + 1, N), ca.MX.sym("V", ND * nv, N)
         Qs = ca.MX.sym("q", ND, N)
-        Fs = ca.MX.sym("F", 10, N + 1)        # p_L (2), p_R (2), r (2), Φ, κ, p̄ (2)
+        # road frame and plan positions, one contiguous block per quantity (node-major):
+        # p_L (2), p_R (2), r (2), Φ, κ, p̄ (2) at the N+1 nodes
+        Fs = ca.MX.sym("F", 10 * (N + 1))
+        blocks = np.cumsum([0, 2, 2, 2, 1, 1, 2]) * (N + 1)
+        F = ca.vertcat(*(ca.reshape(Fs[int(a):int(b)], int(b - a) // (N + 1), N + 1)
+                         for a, b in zip(blocks[:-1], blocks[1:])))
         st = stage.map(N)(Zs, Vs, Qs)
-        S, lane, sig_s = self._propagation(gs, N)(*st[1:], Fs)
+        S, lane, sig_s = self._propagation(gs, N)(*st[1:], F)
         names = ("rows", "A_x", "A_u", "A_p", "K", "var", "S", "lane", "sig_s")
         layer = ca.Function(f"gp_layer_{N}", [Zs, Vs, Qs, Fs],
                             [ca.densify(e) for e in (*st, S, lane, sig_s)])
-        self._Z = np.zeros((N, 2 * NCOL + 1))
-        self._Z[:, 2 * NCOL] = 1.0
+        self._Z = np.zeros((N, 3 + 2 * d + 1))
+        self._Z[:, -1] = 1.0
         self._E = np.zeros((N, ND * M))                          # exponents, then k_j
         self._V = np.zeros((N, ND, nv))
         self._q = np.zeros((N, ND))
-        self._F = np.zeros((N + 1, 10))
+        self._F = np.zeros(10 * (N + 1))
         self._call = _Bound(compiled(layer), [self._Z, self._V.reshape(N, -1), self._q, self._F])
+        self._Fb = [self._F[int(a):int(b)].reshape(N + 1, -1).squeeze()
+                    for a, b in zip(blocks[:-1], blocks[1:])]
         # views for the products (batched over the outputs j)
         self._Ej = self._E.reshape(N, ND, M).transpose(1, 0, 2)     # (ND, N, M): k_j at z̄_t
         self._Vj = self._V.transpose(1, 0, 2)
@@ -355,9 +363,9 @@ class GpLayer:
         self._kernels(xbar, ubar, u_prev)
         np.matmul(self._Ej, self._C, out=self._Vj)                  # v_j = k_jᵀ C_j
         np.vecdot(self._VR, self._VR, out=self._q)                  # ‖R_jᵀ k_j‖² = k_jᵀ W_j k_j
-        F = self._F
-        F[:, 0:2], F[:, 2:4], F[:, 4:6] = frame.p_left, frame.p_right, frame.xy
-        F[:, 6], F[:, 7], F[:, 8:10] = frame.heading, frame.kappa, xbar[:, :2]
+        pl, pr, r, phi, kappa, pbar = self._Fb
+        pl[...], pr[...], r[...] = frame.p_left, frame.p_right, frame.xy
+        phi[...], kappa[...], pbar[...] = frame.heading, frame.kappa, xbar[:, :2]
         return Tightening(self._call().copy(), self._at, self.N)
 
     def mean_rows(self, xbar: np.ndarray, ubar: np.ndarray,
@@ -374,15 +382,15 @@ class GpLayer:
         return self._mean().reshape(self.N, 24)
 
     def _kernels(self, xbar, ubar, u_prev) -> None:
-        """Stage columns [x̄_t; ū_t; ū_t−1], their squares, and all kernel values k_jm(z̄_t)."""
-        Z, N = self._Z, self.N
-        Z[:, :7], Z[:, 7:10] = xbar[:N], ubar
-        if self.lagged:
+        """Stage columns (x̄_t, ū_t, ū_t−1, z̄_t², 1) and all kernel values k_jm(z̄_t)."""
+        Z, N, d = self._Z, self.N, self._d
+        Z[:, :6], Z[:, 6:8] = xbar[:N, :6], ubar[:, :2]
+        if self.lagged:          # u_prev,t = ū_t−1, u_prev,0 the applied command
             if u_prev is None:
                 raise ValueError("a GP with the 'lagged' regressor needs u_prev")
-            Z[0, 10:NCOL], Z[1:, 10:NCOL] = u_prev, ubar[:-1]
-        np.square(Z[:, :NCOL], out=Z[:, NCOL:2 * NCOL])
-        np.matmul(Z, self._G, out=self._E)                        # log k_jm
+            Z[0, 8:10], Z[1:, 8:10] = u_prev[:2], ubar[:-1, :2]
+        np.square(Z[:, 3:3 + d], out=Z[:, 3 + d:3 + 2 * d])
+        np.matmul(Z[:, 3:], self._G, out=self._E)                  # log k_jm
         np.exp(self._E, out=self._E)
 
 
