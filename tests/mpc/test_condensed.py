@@ -35,20 +35,30 @@ def daqp_loop():
 
 
 def test_compiled_condensing_matches_numpy(daqp_loop):
+    """Same QP as the NumPy reference, also when one builder is reused at other points
+    (it writes only the rows' structural nonzeros: nothing of the previous QP may remain)."""
     ctrl, _ = daqp_loop
     p = ctrl.problem
     N = p.cfg.N
-    xbar, ubar = ctrl.xbar, ctrl.ubar
-    args = (xbar, ubar, ctrl.u_prev, ARC.frame(xbar[:, 6]), xbar[:, 6] + 1.0,
-            np.full(N + 1, 0.2), xbar[:, 6] + 30.0)
-    ref = condense(p.build(*args))
-    c = CondensedBuilder(p).build(*args)
-    for name in FIELDS:
-        a, b = getattr(c, name), getattr(ref, name)
-        np.testing.assert_array_equal(np.isfinite(a), np.isfinite(b))
-        fin = np.isfinite(b)
-        np.testing.assert_allclose(a[fin], b[fin], rtol=1e-9, atol=1e-9, err_msg=name)
-    np.testing.assert_array_equal(c.zero_rows, ref.zero_rows)
+    builder = CondensedBuilder(p)
+    rng = np.random.default_rng(0)
+    for k in range(3):
+        xbar, ubar = ctrl.xbar.copy(), ctrl.ubar.copy()
+        if k:
+            xbar[:, 3:6] *= 1 + 0.05 * rng.standard_normal((N + 1, 3))
+            ubar *= 1 + 0.05 * rng.standard_normal(ubar.shape)
+        args = (xbar, ubar, ctrl.u_prev, ARC.frame(xbar[:, 6]), xbar[:, 6] + 1.0 + k,
+                np.full(N + 1, 0.2), xbar[:, 6] + 30.0)
+        ref = condense(p.build(*args))
+        c = builder.build(*args)
+        for name in FIELDS:
+            a, b = getattr(c, name), getattr(ref, name)
+            np.testing.assert_array_equal(np.isfinite(a), np.isfinite(b))
+            fin = np.isfinite(b)
+            np.testing.assert_allclose(a[fin], b[fin], rtol=1e-9, atol=1e-9, err_msg=name)
+            np.testing.assert_array_equal(a == 0.0, b == 0.0, err_msg=name)  # zeros as zeros
+        np.testing.assert_array_equal(c.zero_rows, ref.zero_rows)
+        np.testing.assert_array_equal(c.H, c.H.T)  # exactly symmetric
 
 
 def test_condensed_and_sparse_controllers_agree():

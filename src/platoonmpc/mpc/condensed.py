@@ -5,18 +5,44 @@
 with the elimination of the states (:mod:`platoonmpc.qp.condensed`) in one CasADi
 function, compiled through :func:`platoonmpc.codegen.compiled`:
 
-``(Y = stage outputs, P (NP × N+1), K = weights/boxes) -> H, f, lb, ub, Aᵀ, lbA, ubA, Γᵀ, x̂``
+``(Y = stage outputs, P (NP × N+1), K = weights/boxes) -> H, f, lb, ub, lbA, ubA, x̂,``
+``rows of A, rows of Γ`` (``Γ`` = the states' input map, ``x = Γ w + x̂``)
 
 with ``H = Σ Γ_tᵀ Q_t Γ_t + blkdiag(R)`` (eq. 12 summed over the horizon, positive definite
 since R = 2 diag(S) T_Δu² ≻ 0), ``f``, the rows ``C_t Γ_t + D_t E_t`` of the lane slab,
 friction polygon and rear-end bound (III-B.2–4), the state boxes (III-B.1) as rows of
-Γ and the increment boxes as simple bounds. The condensing runs by block recursions
-(:meth:`CondensedBuilder._function`) of small per-stage kernels in which structural
-zeros of the stage blocks are kept out of the code, looped in an MX graph: the
-generated C is small (it compiles in seconds) and ≈ 110 k multiply-adds run. The outputs are written by CasADi's buffer interface
-straight into the arrays of a :class:`~platoonmpc.qp.condensed.CondensedQp` (transposed
-outputs give NumPy's row-major layout), so a step costs two native calls (stage map, condensing)
-and no conversion.
+Γ and the increment boxes as simple bounds.
+
+**Structure.** The work is organised by *rows of the outputs*, which is NumPy's
+row-major layout of :class:`~platoonmpc.qp.condensed.CondensedQp`: every row of ``Γ_{t+1}``
+is a short linear combination of rows of ``Γ_t`` (``Γ_{t+1}[i] = Σ_k A_t[i,k] Γ_t[k] +
+B_t[i] E_t``), every general row of ``A`` one of rows of ``Γ_t`` (the lane row uses
+``X, Y``, each of the 16 friction rows ``v_x, D_prev`` plus ``D_t[r]``, the rear row ``s``),
+a state-box row *is* a row of ``Γ_t``, and the Hessian rows below the diagonal are
+``H[3i+l, :3i] = W_i[l] Γ_{i+1}[:, :3i]`` with ``W_i = B_iᵀ P_{i+1}``,
+``P_i = Q_i + A_iᵀ P_{i+1} A_i`` (backward recursion, never forming ``Γᵀ Q Γ``). Each such
+row is one call of a small SX *row kernel* specialised to its stage (width ``3t``) and to
+the structural sparsity of the rows it combines, which is exact: block patterns
+(``dims.block_pattern``) restricted to the entries the stage function does not fix at
+zero, propagated through the recursion (a column of ``Δu_t`` for ``v_s`` only reaches
+``s`` and ``v_s,prev``; the ``u_prev`` rows of ``A_t`` are diagonal). Rows of the same kind
+share a kernel (e.g. 16 friction rows, Γ rows 3–5): 220 row kernels, 676 kernel calls,
+≈ 4.8·10⁴ multiplications and 3.4·10⁴ additions per call; the generated C has
+≈ 5.9·10⁴ lines and compiles in ≈ 20 s (cold cache). Per stage one generic kernel
+gathers the row coefficients and gives ``x̂_{t+1}`` and the bounds; one generic backward
+kernel gives ``P_i, p_i, W_i``, the diagonal Hessian block and ``f_i``; a last kernel
+mirrors the lower Hessian rows.
+
+**Output.** Every row of ``A`` and of ``Γ`` is its own output of the compiled function,
+only up to its last structural nonzero, and CasADi's buffer interface writes it straight
+into the row of the :class:`~platoonmpc.qp.condensed.CondensedQp` array; the structural
+zeros after it (and whole zero rows) are never written, they stay the zeros the arrays
+were created with (nothing else writes into them). So a step costs two native calls
+(stage map, condensing) and no conversion. Measured (``benchmarks/bench_condensing.py``,
+load ≈ 1): the condensing call ≈ 26 µs median when hot (was ≈ 160 µs with per-block
+kernels looped in an MX graph and densified/transposed outputs); inside the closed loop
+(``benchmarks/profile_step.py``, caches shared with the rest of the step) ≈ 68 µs (was
+≈ 180 µs).
 """
 
 from __future__ import annotations
@@ -30,58 +56,256 @@ from . import stage as st
 from .problem import MpccProblem
 
 
-_COMPILED: dict = {}  # structure key -> (compiled condensing function, zero-row mask)
+_COMPILED: dict = {}  # structure key -> (compiled condensing function, zero-row mask, outputs)
 
 
-class _Kernels:
-    """Small SX functions of one stage that the condensing loops over (module doc).
+def live_patterns(stage, dims) -> dict[str, np.ndarray]:
+    """Block patterns of ``dims`` restricted to entries the stage function does not fix at 0."""
+    e = stage.stage_fn(ca.SX.sym("P", st.NP))
+    live = np.array([not e[k].is_zero() for k in range(stage.n_out)])
+    out = {}
+    for key in "ABQCD":
+        sl, shape = stage.layout[key]
+        out[key] = dims.block_pattern(key) & live[sl].reshape(shape)
+    return out
 
-    ``ag(y, g) = A g`` and ``cg(y, g) = [C g; g[box]]`` act on one ``nx × nu`` column
-    block of ``Γ_t``; ``wg(w, g) = w g`` gives one Hessian block; ``fwd`` and ``bwd`` are
-    the per-stage parts of the forward (``x̂_{t+1}``, ``B_t``, ``D_t``, bounds) and
-    backward (``P_t, p_t``, ``W_t = B_tᵀ P_{t+1}``, ``H_tt``, ``f_t``) recursions.
-    Structural zeros of the stage blocks are kept out of their code.
-    """
 
-    def __init__(self, stage, dims, box: np.ndarray):
-        nx, nu, nb, bl = dims.nx, dims.nu, len(box), box.tolist()
-        self.nK = 15 + 3 * nb
-        y, p, K = ca.SX.sym("y", stage.n_out), ca.SX.sym("p", st.NP), ca.SX.sym("K", self.nK)
+def _prefix(v: np.ndarray) -> int:
+    """Length of ``v`` up to its last True entry."""
+    nz = np.flatnonzero(v)
+    return int(nz[-1]) + 1 if nz.size else 0
+
+
+class _Graph:
+    """Builds the condensing as an MX graph of SX kernels (module doc)."""
+
+    def __init__(self, problem: MpccProblem, box: np.ndarray):
+        dims, stage = problem.dims, problem.stage
+        self.N, self.nx, self.nu, self.ng, self.nb = dims.N, dims.nx, dims.nu, dims.ng, len(box)
+        self.n, self.box, self.stage = dims.N * dims.nu, box, stage
+        self.pat = live_patterns(stage, dims)
+        self.nK = 15 + 3 * self.nb
+        self._rows: dict = {}
+        self._memo: dict = {}
+
+    def _once(self, key, build):
+        """One Function object per key (the code generator shares the code of identical objects)."""
+        if key not in self._memo:
+            self._memo[key] = build()
+        return self._memo[key]
+
+    # ---------------------------------------------------------------- kernels
+    def row_kernel(self, pats: tuple, extra: tuple, L: int) -> ca.Function:
+        """``out[c] = Σ_k coef_k g_k[c] + Σ_e coef_{K+e} [c = extra_e]`` for ``c < L``.
+
+        ``pats[k]`` is the structural pattern of the input row ``g_k`` (its length is that
+        of ``g_k``); entries outside it are never read.
+        """
+        key = (tuple(p.tobytes() for p in pats), extra, L)
+        if key not in self._rows:
+            K = len(pats)
+            coef = ca.SX.sym("c", K + len(extra))
+            gs = [ca.SX.sym(f"g{k}", p.size) for k, p in enumerate(pats)]
+            out = []
+            for c in range(L):
+                terms = [coef[k] * gs[k][c] for k, p in enumerate(pats) if c < p.size and p[c]]
+                terms += [coef[K + e] for e, ce in enumerate(extra) if ce == c]
+                acc = ca.SX(0)
+                for i, term in enumerate(terms):
+                    acc = term if i == 0 else acc + term
+                out.append(acc)
+            self._rows[key] = ca.Function(f"cond_row{len(self._rows)}", [coef, *gs],
+                                          [ca.densify(ca.vertcat(*out)) if L else ca.DM(0, 1)])
+        return self._rows[key]
+
+    def _blocks(self, y):
         b = {}
         for key in ("A", "B", "b", "Q", "q", "C", "D", "lg", "ug"):
-            sl, shape = stage.layout[key]
+            sl, shape = self.stage.layout[key]
             v = y[sl]
             if len(shape) == 2:
                 v = ca.reshape(v, shape[1], shape[0]).T  # blocks are stored row-major
-                if key in "ABQCD":
-                    v = ca.sparsify(v * ca.DM(dims.block_pattern(key).astype(float)))
+                if key in self.pat:
+                    v = ca.sparsify(v * ca.DM(self.pat[key].astype(float)))
             b[key] = v
-        R, S2, du_lb, du_ub, T_du = (K[3 * i:3 * i + 3] for i in range(5))
+        return b
+
+    def stage_kernel(self, first: bool, last: bool) -> ca.Function:
+        """Per stage: row coefficients, ``x̂_{t+1}``, row bounds, increment bounds."""
+        return self._once(("stage", first, last), lambda: self._stage_kernel(first, last))
+
+    def _stage_kernel(self, first: bool, last: bool) -> ca.Function:
+        nb, bl = self.nb, self.box.tolist()
+        y, p, K = ca.SX.sym("y", self.stage.n_out), ca.SX.sym("p", st.NP), ca.SX.sym("K", self.nK)
+        xh = ca.SX(self.nx, 1) if first else ca.SX.sym("xh", self.nx)
+        b = self._blocks(y)
+        du_lb, du_ub, T_du = K[6:9], K[9:12], K[12:15]
         xi_lb, xi_ub, T_b = (K[15 + nb * i:15 + nb * (i + 1)] for i in range(3))
-        g, xh = ca.SX.sym("g", nx, nu), ca.SX.sym("xh", nx)
-        self.ag = ca.Function("cond_ag", [y, g], [b["A"] @ g])
-        self.cg = ca.Function("cond_cg", [y, g], [ca.vertcat(b["C"] @ g, g[bl, :])])
-        w = ca.SX.sym("w", nu, nx)
-        self.wg = ca.Function("cond_wg", [w, g], [w @ g])
-        g0, xi, dw = b["C"] @ xh, p[st.P_XI][bl], p[st.P_W]
-        self.fwd = ca.Function("cond_fwd", [y, p, K, xh], [
-            b["A"] @ xh + b["b"], b["B"], ca.vertcat(b["D"], ca.SX(nb, nu)),
-            ca.vertcat(b["lg"] - g0, (xi_lb - xi) / T_b - xh[bl]),
-            ca.vertcat(b["ug"] - g0, (xi_ub - xi) / T_b - xh[bl]),
-            (du_lb - dw) / T_du, (du_ub - dw) / T_du])
-        Pn, pn = ca.SX.sym("P", nx, nx), ca.SX.sym("pv", nx)
+        outs = []
+        if not last:
+            for i in range(self.nx):
+                v = ca.vertcat(*[b["A"][i, k] for k in np.flatnonzero(self.pat["A"][i])],
+                               *[b["B"][i, j] for j in np.flatnonzero(self.pat["B"][i])])
+                outs.append(ca.densify(v))
+        for r in range(self.ng):
+            v = [b["C"][r, k] for k in np.flatnonzero(self.pat["C"][r])]
+            if not last:
+                v += [b["D"][r, j] for j in np.flatnonzero(self.pat["D"][r])]
+            outs.append(ca.densify(ca.vertcat(*v)))
+        g0 = b["C"] @ xh
+        if first:  # x_0 is fixed: no state box
+            lo = ca.vertcat(b["lg"] - g0, -ca.DM.inf(nb))
+            hi = ca.vertcat(b["ug"] - g0, ca.DM.inf(nb))
+        else:
+            xi = p[st.P_XI][bl]
+            lo = ca.vertcat(b["lg"] - g0, (xi_lb - xi) / T_b - xh[bl])
+            hi = ca.vertcat(b["ug"] - g0, (xi_ub - xi) / T_b - xh[bl])
+        outs += [ca.densify(lo), ca.densify(hi)]
+        if first:
+            outs.append(ca.DM.zeros(self.nx))  # x̂_0
+        if not last:
+            dw = p[st.P_W]
+            outs += [ca.densify(b["A"] @ xh + b["b"]), (du_lb - dw) / T_du, (du_ub - dw) / T_du]
+        ins = [y, p, K] + ([] if first else [xh])
+        return ca.Function(f"cond_stage{int(first)}{int(last)}", ins, outs)
+
+    def backward_kernel(self, first: bool, term: bool = False) -> ca.Function:
+        """``W_i`` rows, ``H_ii``, ``f_i``, ``P_i``, ``p_i`` (``term``: ``P_N, p_N``)."""
+        return self._once(("bwd", first, term), lambda: self._backward_kernel(first, term))
+
+    def _backward_kernel(self, first: bool, term: bool) -> ca.Function:
+        nx, nu = self.nx, self.nu
+        y, p, K = ca.SX.sym("y", self.stage.n_out), ca.SX.sym("p", st.NP), ca.SX.sym("K", self.nK)
+        xh = ca.SX(nx, 1) if first else ca.SX.sym("xh", nx)
+        b = self._blocks(y)
+        if term:
+            return ca.Function("cond_term", [y, xh], [ca.densify(b["Q"]),
+                                                      ca.densify(b["Q"] @ xh + b["q"])])
+        Pn, pn = ca.SX.sym("Pn", nx, nx), ca.SX.sym("pn", nx)
+        R, S2, dw = K[0:3], K[3:6], p[st.P_W]
         W = b["B"].T @ Pn
         Hii = W @ b["B"] + ca.diag(R)
-        M = b["A"].T @ Pn @ b["A"]
-        self.bwd = ca.Function("cond_bwd", [y, p, K, Pn, pn, xh], [
-            W, ca.tril(Hii) + ca.tril(Hii, False).T, b["B"].T @ pn + S2 * dw,
-            b["Q"] + ca.tril(M) + ca.tril(M, False).T, b["Q"] @ xh + b["q"] + b["A"].T @ pn])
-        self.term = ca.Function("cond_term", [y, xh], [ca.densify(b["Q"]), b["Q"] @ xh + b["q"]])
+        outs = [ca.densify(W[l, :].T) for l in range(nu)]
+        outs += [ca.densify(ca.tril(Hii) + ca.tril(Hii, False).T), ca.densify(b["B"].T @ pn + S2 * dw)]
+        if not first:
+            M = b["A"].T @ Pn @ b["A"]
+            outs += [ca.densify(b["Q"] + ca.tril(M) + ca.tril(M, False).T),
+                     ca.densify(b["Q"] @ xh + b["q"] + b["A"].T @ pn)]
+        ins = [y, p, K, Pn, pn] + ([] if first else [xh])
+        return ca.Function(f"cond_bwd{int(first)}", ins, outs)
 
-    @staticmethod
-    def over_blocks(fn: ca.Function, k: int) -> ca.Function:
-        """``fn`` looped over ``k`` column blocks of its second input (first one shared)."""
-        return fn.map(f"{fn.name()}_{k}", "serial", k, [0], [])
+    def hessian_kernel(self) -> ca.Function:
+        """Dense symmetric ``H`` from the lower rows and the diagonal blocks."""
+        N, nu, n = self.N, self.nu, self.n
+        low = [[ca.SX.sym(f"h{i}_{l}", nu * i) for l in range(nu)] for i in range(1, N)]
+        diag = [ca.SX.sym(f"d{i}", nu, nu) for i in range(N)]
+        H = ca.SX(n, n)
+        for i in range(N):
+            H[i * nu:(i + 1) * nu, i * nu:(i + 1) * nu] = diag[i]
+            if i > 0:
+                Li = ca.horzcat(*low[i - 1]).T
+                H[i * nu:(i + 1) * nu, :i * nu] = Li
+                H[:i * nu, i * nu:(i + 1) * nu] = Li.T
+        return ca.Function("cond_hess", [v for row in low for v in row] + diag, [ca.densify(H)])
+
+    # ---------------------------------------------------------------- graph
+    def function(self) -> tuple[ca.Function, np.ndarray, list]:
+        """The condensing function, its zero-row mask and its output targets."""
+        N, nx, nu, ng, nb, n = self.N, self.nx, self.nu, self.ng, self.nb, self.n
+        row = ng + nb
+        Ap, Bp, Cp, Dp = (self.pat[k] for k in "ABCD")
+        Y = ca.MX.sym("Y", self.stage.n_out, N + 1)
+        P = ca.MX.sym("P", st.NP, N + 1)
+        K = ca.MX.sym("K", self.nK)
+        gpat = np.zeros((nx, n), dtype=bool)  # structural pattern of Γ_t
+        G = [ca.MX(0, 1)] * nx  # rows of Γ_t, each up to its last structural nonzero
+        pieces, zero_rows = [], np.zeros(((N + 1), row), dtype=bool)
+        f, lb, ub, lo, hi, xhs, Gs, gpats = [], [], [], [], [], [], [], []
+        ys = [Y[:, t] for t in range(N + 1)]
+        xh = None
+        for t in range(N + 1):
+            first, last = t == 0, t == N
+            Ls = [_prefix(gpat[k]) for k in range(nx)]
+            Gs.append(G)
+            gpats.append(gpat)
+            for k in range(nx):
+                if Ls[k]:
+                    pieces.append(("Gam", (t * nx + k) * n, G[k]))
+            o = self.stage_kernel(first, last)(ys[t], P[:, t], K, *([] if first else [xh]))
+            o = list(o)
+            dyn = [] if last else [o.pop(0) for _ in range(nx)]
+            crow = [o.pop(0) for _ in range(ng)]
+            lo.append(o.pop(0))
+            hi.append(o.pop(0))
+            if first:
+                xhs.append(o.pop(0))
+            # general rows C_t Γ_t + D_t E_t
+            for r in range(ng):
+                refs = np.flatnonzero(Cp[r])
+                extra = () if last else tuple(int(nu * t + j) for j in np.flatnonzero(Dp[r]))
+                rp = np.zeros(n, dtype=bool)
+                for k in refs:
+                    rp |= gpat[k]
+                rp[list(extra)] = True
+                L = _prefix(rp)
+                if L == 0:
+                    zero_rows[t, r] = True
+                    continue
+                fn = self.row_kernel(tuple(gpat[k][:Ls[k]] for k in refs), extra, L)
+                pieces.append(("A", (t * row + r) * n, fn(crow[r], *[G[k] for k in refs])))
+            for j, k in enumerate(self.box):  # state-box rows are rows of Γ_t
+                if Ls[k]:
+                    pieces.append(("A", (t * row + ng + j) * n, G[k]))
+                else:
+                    zero_rows[t, ng + j] = True
+            if last:
+                break
+            xh = o.pop(0)
+            xhs.append(xh)
+            lb.append(o.pop(0))
+            ub.append(o.pop(0))
+            # Γ_{t+1}[i] = Σ_k A_t[i,k] Γ_t[k] + B_t[i] E_t
+            npat = np.zeros_like(gpat)
+            for i in range(nx):
+                refs = np.flatnonzero(Ap[i])
+                extra = tuple(int(nu * t + j) for j in np.flatnonzero(Bp[i]))
+                for k in refs:
+                    npat[i] |= gpat[k]
+                npat[i, list(extra)] = True
+            NG = []
+            for i in range(nx):
+                refs = np.flatnonzero(Ap[i])
+                extra = tuple(int(nu * t + j) for j in np.flatnonzero(Bp[i]))
+                L = _prefix(npat[i])
+                if L == 0:
+                    NG.append(ca.MX(0, 1))
+                    continue
+                fn = self.row_kernel(tuple(gpat[k][:Ls[k]] for k in refs), extra, L)
+                NG.append(fn(dyn[i], *[G[k] for k in refs]))
+            G, gpat = NG, npat
+        # backward recursion
+        Pt, pt = self.backward_kernel(False, term=True)(ys[N], xhs[N])
+        low, diag = [None] * N, [None] * N
+        f = [None] * N
+        for i in range(N - 1, -1, -1):
+            first = i == 0
+            o = list(self.backward_kernel(first)(ys[i], P[:, i], K, Pt, pt,
+                                                  *([] if first else [xhs[i]])))
+            w = [o.pop(0) for _ in range(nu)]
+            diag[i], f[i] = o.pop(0), o.pop(0)
+            if not first:
+                Pt, pt = o.pop(0), o.pop(0)
+                gp, Gn = gpats[i + 1], Gs[i + 1]
+                Ls = [_prefix(gp[k]) for k in range(nx)]
+                fn = self.row_kernel(tuple(gp[k][:Ls[k]] for k in range(nx)), (), nu * i)
+                low[i] = [fn(w[l], *Gn) for l in range(nu)]
+        H = self.hessian_kernel()(*[v for i in range(1, N) for v in low[i]], *diag)
+        outs = [H, ca.vertcat(*f), ca.vertcat(*lb), ca.vertcat(*ub), ca.vertcat(*lo),
+                ca.vertcat(*hi), ca.vertcat(*xhs)] + [e for _, _, e in pieces]
+        targets = [("H", 0), ("f", 0), ("lb", 0), ("ub", 0), ("lbA", 0), ("ubA", 0),
+                   ("xhat", 0)] + [(a, off) for a, off, _ in pieces]
+        fn = ca.Function(f"mpcc_condense_N{N}", [Y, P, K], outs)
+        return fn, zero_rows.ravel(), targets
 
 
 class CondensedBuilder:
@@ -97,20 +321,20 @@ class CondensedBuilder:
     def __init__(self, problem: MpccProblem):
         self.problem = problem
         dims = problem.dims
-        N, nxi = dims.N, dims.nx
+        N = dims.N
         box = np.flatnonzero(np.isfinite(problem.xi_lb) | np.isfinite(problem.xi_ub))
         self.qp = CondensedQp(dims, box)
         self.qp.rho1[:], self.qp.rho2[:] = problem.qp.rho1, problem.qp.rho2
         c = self.qp
         self._K = self._constants(problem, box)
         self._Y = np.zeros((N + 1, problem.stage.n_out))  # stage outputs, column-major
+        pat = live_patterns(problem.stage, dims)
         key = (N, problem.stage.n_out, str(sorted(problem.stage.layout.items())), box.tobytes(),
-               tuple((k, v.tobytes()) for k, v in sorted(dims.pattern.items())))
+               tuple((k, v.tobytes()) for k, v in sorted(pat.items())))
         if key not in _COMPILED:  # building and hashing the code takes seconds: once per process
-            fn = self._function(problem, box)
-            assert fn.size_out(4) == (c.n, c.m) and fn.size_out(7) == (c.n, (N + 1) * nxi)
-            _COMPILED[key] = compiled(fn), self._zero_rows
-        fn, zero_rows = _COMPILED[key]
+            fn, zero_rows, targets = self._function(problem, box)
+            _COMPILED[key] = compiled(fn), zero_rows, targets
+        fn, zero_rows, targets = _COMPILED[key]
         self.qp.zero_rows[:] = zero_rows
         # two native calls, linked by the stage-output buffer: the stage map (compiled
         # per model) and the condensing (compiled once per horizon and block pattern)
@@ -120,8 +344,9 @@ class CondensedBuilder:
         self._buf, self._cond_eval = fn.buffer()
         for i, arr in enumerate((self._Y, problem.P_rows, self._K)):
             self._buf.set_arg(i, memoryview(arr))
-        for i, arr in enumerate((c.H, c.f, c.lb, c.ub, c.A, c.lbA, c.ubA, c.Gam, c.xhat)):
-            self._buf.set_res(i, memoryview(arr))
+        for i, (name, off) in enumerate(targets):  # each output into its place, in place
+            flat = getattr(c, name).reshape(-1)
+            self._buf.set_res(i, memoryview(flat[off:off + fn.nnz_out(i)]))
 
     def _constants(self, problem: MpccProblem, box: np.ndarray) -> np.ndarray:
         """Constant data of the condensing function (kept out of its code, see ``_function``)."""
@@ -129,65 +354,16 @@ class CondensedBuilder:
                                problem.T_du, problem.xi_lb[box], problem.xi_ub[box],
                                problem.T_xi[box]])
 
-    def _function(self, problem: MpccProblem, box: np.ndarray) -> ca.Function:
+    def _function(self, problem: MpccProblem, box: np.ndarray):
         """Condensing of the stacked stage outputs ``Y`` given ``P`` and constants ``K``.
 
-        Weights, boxes and scalings enter as data ``K`` so the generated code depends
-        only on the horizon and the block patterns and is compiled once for all
-        configurations that share them. Block recursions keep it O(N² nx² nu): the
-        column blocks of ``Γ_{t+1}`` are ``A_t Γ_{t,j}`` and ``B_t``; the Hessian blocks
-        are ``H_ij = B_iᵀ P_{i+1} Γ_{i+1,j}`` (i ≥ j) with ``P_t = Q_t + A_tᵀ P_{t+1} A_t``
-        and the gradient is ``f_j = B_jᵀ p_{j+1}`` with
-        ``p_t = Q_t x̂_t + q_t + A_tᵀ p_{t+1}`` (the sums of eq. (12) over the horizon,
-        never forming ``Γᵀ Q Γ``). The MX graph loops small SX kernels (:class:`_Kernels`)
-        over stages and column blocks, so the generated C is ~2·10⁴ lines of kernels,
-        loops and copies: it builds in seconds (one straight-line SX function of the same
-        work, 2.2·10⁵ operations, took the C compiler minutes) and runs as fast.
+        Returns the function, the mask of rows of ``A`` that do not depend on ``w`` and,
+        per output, the ``CondensedQp`` array and flat offset it is written to. Weights,
+        boxes and scalings enter as data ``K`` so the generated code depends only on the
+        horizon and the block patterns and is compiled once for all configurations that
+        share them (module doc for the structure).
         """
-        dims, stage = problem.dims, problem.stage
-        N, nx, nu, ng, nb = dims.N, dims.nx, dims.nu, dims.ng, len(box)
-        n = N * nu
-        k = _Kernels(stage, dims, box)
-        Y = ca.MX.sym("Y", stage.n_out, N + 1)
-        P = ca.MX.sym("P", st.NP, N + 1)
-        K = ca.MX.sym("K", k.nK)
-        G, xh = ca.MX(nx, 0), ca.MX(nx, 1)
-        Gs, xhs, rows, lo, hi, lb, ub = [], [], [], [], [], [], []
-        for t in range(N + 1):
-            y = Y[:, t]
-            xn, B, D, lo_t, hi_t, lb_t, ub_t = k.fwd(y, P[:, t], K, xh)
-            Gs.append(G)
-            xhs.append(xh)
-            blocks = [k.over_blocks(k.cg, t)(y, G)] if t > 0 else []
-            if t < N:
-                blocks.append(D)
-                lb.append(lb_t)
-                ub.append(ub_t)
-            row = ca.horzcat(*blocks)
-            rows.append(ca.horzcat(row, ca.MX(ng + nb, n - row.size2())))
-            if t == 0:  # x_0 is fixed: no state box
-                lo_t = ca.vertcat(lo_t[:ng], -ca.DM.inf(nb))
-                hi_t = ca.vertcat(hi_t[:ng], ca.DM.inf(nb))
-            lo.append(lo_t)
-            hi.append(hi_t)
-            if t < N:
-                G = ca.horzcat(k.over_blocks(k.ag, t)(y, G), B) if t > 0 else B
-                xh = xn
-        Pt, pt = k.term(Y[:, N], xhs[N])
-        Hoff, Hdiag, f = [None] * N, [None] * N, [None] * N
-        for i in range(N - 1, -1, -1):
-            W, Hdiag[i], f[i], Pt, pt = k.bwd(Y[:, i], P[:, i], K, Pt, pt, xhs[i])
-            Hi = k.over_blocks(k.wg, i)(W, Gs[i + 1][:, :i * nu]) if i > 0 else ca.MX(nu, 0)
-            Hoff[i] = ca.horzcat(Hi, ca.MX(nu, n - i * nu))
-        Hl = ca.vertcat(*Hoff)  # strictly lower block triangle
-        H = Hl + Hl.T + ca.diagcat(*Hdiag)
-        A = ca.vertcat(*rows)
-        self._zero_rows = np.diff(np.asarray(A.T.sparsity().colind())) == 0
-        Gam = ca.vertcat(*[ca.horzcat(g, ca.MX(nx, n - g.size2())) for g in Gs])
-        d = ca.densify
-        outs = [d(H), d(ca.vertcat(*f)), d(ca.vertcat(*lb)), d(ca.vertcat(*ub)), d(A.T),
-                d(ca.vertcat(*lo)), d(ca.vertcat(*hi)), d(Gam.T), d(ca.vertcat(*xhs))]
-        return ca.Function(f"mpcc_condense_N{N}", [Y, P, K], outs)
+        return _Graph(problem, box).function()
 
     def build(self, xbar: np.ndarray, ubar: np.ndarray, u_prev: np.ndarray, frame,
               s_ref: np.ndarray, lane_margin: np.ndarray, s_max: np.ndarray) -> CondensedQp:
