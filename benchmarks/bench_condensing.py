@@ -3,8 +3,8 @@
 Run ``python benchmarks/bench_condensing.py [--reps N]`` from the repository root. Builds
 the ``single-lap`` controller (DAQP back-end), runs a few closed-loop steps on a plant so
 the stage data is realistic, then times ``_stage_eval`` and ``_cond_eval`` ``--reps``
-times each (interleaved rounds of 200 calls) and prints medians / p10 / p90 in µs and
-the machine load.
+times each (batches of 200 calls), then single calls, hot and after evicting the caches
+(as inside a closed-loop step), and prints medians / p10 / p90 in µs and the machine load.
 """
 
 from __future__ import annotations
@@ -64,9 +64,17 @@ def main() -> None:
         t0 = time.perf_counter_ns()
         c._cond_eval()
         single.append((time.perf_counter_ns() - t0) / 1e3)
+    junk = np.zeros(1 << 21)  # 16 MB: rewriting it evicts the caches (as the rest of a step does)
+    cold = []
+    for _ in range(300):
+        junk += 1.0
+        t0 = time.perf_counter_ns()
+        c._cond_eval()
+        cold.append((time.perf_counter_ns() - t0) / 1e3)
     rows = {"condensing (_cond_eval)": timeit(c._cond_eval, args.reps),
             "stage map (_stage_eval)": timeit(c._stage_eval, args.reps),
-            "condensing, single calls": np.array(single)}
+            "condensing, single calls": np.array(single),
+            "condensing, cold caches": np.array(cold)}
     print(f"load {os.getloadavg()[0]:.2f}")
     print(f"{'part':28s} {'median':>8s} {'p10':>8s} {'p90':>8s}   [µs]")
     for name, v in rows.items():

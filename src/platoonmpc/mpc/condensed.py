@@ -5,8 +5,8 @@
 with the elimination of the states (:mod:`platoonmpc.qp.condensed`) in one CasADi
 function, compiled through :func:`platoonmpc.codegen.compiled`:
 
-``(Y = stage outputs, P (NP × N+1), K = weights/boxes) -> H, f, lb, ub, lbA, ubA, x̂,``
-``rows of A, rows of Γ`` (``Γ`` = the states' input map, ``x = Γ w + x̂``)
+``(Y = stage outputs, P (NP × N+1), K = weights/boxes) -> f, lb, ub, lbA, ubA, x̂,``
+``rows of A, Γ and H`` (``Γ`` = the states' input map, ``x = Γ w + x̂``)
 
 with ``H = Σ Γ_tᵀ Q_t Γ_t + blkdiag(R)`` (eq. 12 summed over the horizon, positive definite
 since R = 2 diag(S) T_Δu² ≻ 0), ``f``, the rows ``C_t Γ_t + D_t E_t`` of the lane slab,
@@ -28,21 +28,23 @@ zero, propagated through the recursion (a column of ``Δu_t`` for ``v_s`` only r
 ``s`` and ``v_s,prev``; the ``u_prev`` rows of ``A_t`` are diagonal). Rows of the same kind
 share a kernel (e.g. 16 friction rows, Γ rows 3–5): 220 row kernels, 676 kernel calls,
 ≈ 4.8·10⁴ multiplications and 3.4·10⁴ additions per call; the generated C has
-≈ 5.9·10⁴ lines and compiles in ≈ 20 s (cold cache). Per stage one generic kernel
-gathers the row coefficients and gives ``x̂_{t+1}`` and the bounds; one generic backward
-kernel gives ``P_i, p_i, W_i``, the diagonal Hessian block and ``f_i``; a last kernel
-mirrors the lower Hessian rows.
+≈ 5.8·10⁴ lines (≈ 0.6 MB of machine code) and compiles in ≈ 17–20 s (cold cache). Per
+stage one generic kernel gathers the row coefficients and gives ``x̂_{t+1}`` and the
+bounds; one generic backward kernel gives ``P_i, p_i``, the rows ``[W_i[l], H_ii[l]]``
+and ``f_i``; a last kernel copies the lower Hessian rows into the upper parts of the
+rows (symmetry, exact).
 
-**Output.** Every row of ``A`` and of ``Γ`` is its own output of the compiled function,
-only up to its last structural nonzero, and CasADi's buffer interface writes it straight
-into the row of the :class:`~platoonmpc.qp.condensed.CondensedQp` array; the structural
-zeros after it (and whole zero rows) are never written, they stay the zeros the arrays
-were created with (nothing else writes into them). So a step costs two native calls
-(stage map, condensing) and no conversion. Measured (``benchmarks/bench_condensing.py``,
-load ≈ 1): the condensing call ≈ 26 µs median when hot (was ≈ 160 µs with per-block
-kernels looped in an MX graph and densified/transposed outputs); inside the closed loop
-(``benchmarks/profile_step.py``, caches shared with the rest of the step) ≈ 68 µs (was
-≈ 180 µs).
+**Output.** Every row of ``A``, ``Γ`` and ``H`` is its own output of the compiled function
+(a row of ``H`` as two: up to the diagonal block, and after it), only up to its last
+structural nonzero, and CasADi's buffer interface writes it straight into the row of the
+:class:`~platoonmpc.qp.condensed.CondensedQp` array; the structural zeros after it (and
+whole zero rows) are never written, they stay the zeros the arrays were created with
+(nothing else writes into them). So a step costs two native calls (stage map, condensing) and no conversion. Measured
+(``benchmarks/bench_condensing.py``, load ≈ 1.3): the condensing call ≈ 23 µs median when
+hot (was ≈ 160 µs with per-block kernels looped in an MX graph and densified/transposed
+outputs), ≈ 105 µs with all caches evicted; inside the closed loop
+(``benchmarks/profile_step.py``, caches shared with the rest of the step) ≈ 66 µs (was
+≈ 180 µs): there the time is mostly fetching the code and the output rows, not flops.
 """
 
 from __future__ import annotations
@@ -170,7 +172,7 @@ class _Graph:
         return ca.Function(f"cond_stage{int(first)}{int(last)}", ins, outs)
 
     def backward_kernel(self, first: bool, term: bool = False) -> ca.Function:
-        """``W_i`` rows, ``H_ii``, ``f_i``, ``P_i``, ``p_i`` (``term``: ``P_N, p_N``)."""
+        """Rows ``[W_i[l], H_ii[l]]``, ``f_i``, ``P_i``, ``p_i`` (``term``: ``P_N, p_N``)."""
         return self._once(("bwd", first, term), lambda: self._backward_kernel(first, term))
 
     def _backward_kernel(self, first: bool, term: bool) -> ca.Function:
@@ -185,8 +187,9 @@ class _Graph:
         R, S2, dw = K[0:3], K[3:6], p[st.P_W]
         W = b["B"].T @ Pn
         Hii = W @ b["B"] + ca.diag(R)
-        outs = [ca.densify(W[l, :].T) for l in range(nu)]
-        outs += [ca.densify(ca.tril(Hii) + ca.tril(Hii, False).T), ca.densify(b["B"].T @ pn + S2 * dw)]
+        Hii = ca.densify(ca.tril(Hii) + ca.tril(Hii, False).T)
+        outs = [ca.densify(ca.vertcat(W[l, :].T, Hii[l, :].T)) for l in range(nu)]
+        outs += [ca.densify(b["B"].T @ pn + S2 * dw)]
         if not first:
             M = b["A"].T @ Pn @ b["A"]
             outs += [ca.densify(b["Q"] + ca.tril(M) + ca.tril(M, False).T),
@@ -194,19 +197,12 @@ class _Graph:
         ins = [y, p, K, Pn, pn] + ([] if first else [xh])
         return ca.Function(f"cond_bwd{int(first)}", ins, outs)
 
-    def hessian_kernel(self) -> ca.Function:
-        """Dense symmetric ``H`` from the lower rows and the diagonal blocks."""
+    def mirror_kernel(self) -> ca.Function:
+        """Upper parts ``H[r, r_blk+nu:]`` of the rows from the lower rows (symmetry)."""
         N, nu, n = self.N, self.nu, self.n
-        low = [[ca.SX.sym(f"h{i}_{l}", nu * i) for l in range(nu)] for i in range(1, N)]
-        diag = [ca.SX.sym(f"d{i}", nu, nu) for i in range(N)]
-        H = ca.SX(n, n)
-        for i in range(N):
-            H[i * nu:(i + 1) * nu, i * nu:(i + 1) * nu] = diag[i]
-            if i > 0:
-                Li = ca.horzcat(*low[i - 1]).T
-                H[i * nu:(i + 1) * nu, :i * nu] = Li
-                H[:i * nu, i * nu:(i + 1) * nu] = Li.T
-        return ca.Function("cond_hess", [v for row in low for v in row] + diag, [ca.densify(H)])
+        low = [ca.SX.sym(f"h{r}", nu * (r // nu + 1)) for r in range(n)]
+        up = [ca.vertcat(*[low[c][r] for c in range(nu * (r // nu + 1), n)]) for r in range(n)]
+        return ca.Function("cond_mirror", low, [ca.densify(u) for u in up])
 
     # ---------------------------------------------------------------- graph
     def function(self) -> tuple[ca.Function, np.ndarray, list]:
@@ -285,24 +281,33 @@ class _Graph:
             G, gpat = NG, npat
         # backward recursion
         Pt, pt = self.backward_kernel(False, term=True)(ys[N], xhs[N])
-        low, diag = [None] * N, [None] * N
+        low = [None] * N
         f = [None] * N
         for i in range(N - 1, -1, -1):
             first = i == 0
             o = list(self.backward_kernel(first)(ys[i], P[:, i], K, Pt, pt,
                                                   *([] if first else [xhs[i]])))
             w = [o.pop(0) for _ in range(nu)]
-            diag[i], f[i] = o.pop(0), o.pop(0)
+            f[i] = o.pop(0)
             if not first:
                 Pt, pt = o.pop(0), o.pop(0)
-                gp, Gn = gpats[i + 1], Gs[i + 1]
-                Ls = [_prefix(gp[k]) for k in range(nx)]
-                fn = self.row_kernel(tuple(gp[k][:Ls[k]] for k in range(nx)), (), nu * i)
-                low[i] = [fn(w[l], *Gn) for l in range(nu)]
-        H = self.hessian_kernel()(*[v for i in range(1, N) for v in low[i]], *diag)
-        outs = [H, ca.vertcat(*f), ca.vertcat(*lb), ca.vertcat(*ub), ca.vertcat(*lo),
+            # H[nu i + l, :nu (i+1)] = [W_i[l] Γ_{i+1}[:, :nu i], H_ii[l]]
+            gp, Gn = gpats[i + 1], Gs[i + 1]
+            Ls = [_prefix(gp[k]) for k in range(nx)]
+            used = [gp[k][:Ls[k]].copy() for k in range(nx)]
+            for u in used:  # Γ_{i+1}[:, nu i:] = B_i is in H_ii already
+                u[nu * i:] = False
+            fn = self.row_kernel(tuple(used), tuple(range(nu * i, nu * (i + 1))), nu * (i + 1))
+            low[i] = [fn(w[l], *Gn) for l in range(nu)]
+        low = [v for i in range(N) for v in low[i]]
+        up = self.mirror_kernel()(*low)
+        for r in range(n):  # row r of H: the lower part with the diagonal block, the upper part
+            pieces.append(("H", r * n, low[r]))
+            if up[r].numel():
+                pieces.append(("H", r * n + nu * (r // nu + 1), up[r]))
+        outs = [ca.vertcat(*f), ca.vertcat(*lb), ca.vertcat(*ub), ca.vertcat(*lo),
                 ca.vertcat(*hi), ca.vertcat(*xhs)] + [e for _, _, e in pieces]
-        targets = [("H", 0), ("f", 0), ("lb", 0), ("ub", 0), ("lbA", 0), ("ubA", 0),
+        targets = [("f", 0), ("lb", 0), ("ub", 0), ("lbA", 0), ("ubA", 0),
                    ("xhat", 0)] + [(a, off) for a, off, _ in pieces]
         fn = ca.Function(f"mpcc_condense_N{N}", [Y, P, K], outs)
         return fn, zero_rows.ravel(), targets
