@@ -17,15 +17,17 @@ evaluates each exponential once.
 **Batched form (the controller's GP layer).** Over N points the same quantities are two
 BLAS products and one vectorised exponential (:func:`kernel_exponents`,
 :func:`product_factors`) followed by a few scalar operations per point
-(:func:`posterior_from_products`): with w_ji = 1/(z_scale,i ℓ_ji)² and the inducing
-points in z units c_m = z_mean + z_scale ⊙ u_m,
+(:func:`posterior_from_products`). With w_ji = 1/(z_scale,i ℓ_ji)² and the inducing points
+in z units c_m = z_mean + z_scale ⊙ u_m, expanding around z_mean,
 
-    log k_jm(z) = log σ²_f,j − ½ Σ_i w_ji (z_i − c_mi)²
-                = Σ_i (−½ w_ji) z_i² + Σ_i (w_ji c_mi) z_i + (log σ²_f,j − ½ Σ_i w_ji c²_mi),
+    log k_jm(z) = log σ²_f,j − ½ Σ_i w_ji (z_i − c_mi)²  =  log c_j(z) + [z, 1] g_jm,
+    log c_j(z) = −½ Σ_i w_ji (z_i − z_mean,i)²,
+    g_jm = [u_m / (z_scale ℓ²_j);  log σ²_f,j − Σ_i u_mi z_mean,i / (z_scale,i ℓ²_ji) − ½ Σ_i u²_mi / ℓ²_ji]
 
-linear in [z, z², 1], so all 3 M exponents of a point are one row of a matrix product; and
-v_j = k_jᵀ [R_j | α_j | α_j ⊙ U] gives ‖R_jᵀ k_j‖² = k_jᵀ W_j k_j (first M entries),
-s_j = k_jᵀ α_j and t_j = Uᵀ(α_j ⊙ k_j), from which
+(:func:`log_scale`): the 3 M scaled kernels k̃_jm = k_jm / c_j(z) of a point are the
+exponentials of one row of a matrix product, and c_j(z) ≤ 1 is a factor per point and
+output. Then ṽ_j = k̃_jᵀ [R_j | α_j | α_j ⊙ U] gives ‖R_jᵀ k_j‖² = c_j² ‖ṽ_j,1:M‖²,
+s_j = k_jᵀ α_j = c_j ṽ_j,M+1 and t_j = Uᵀ(α_j ⊙ k_j) = c_j ṽ_j,M+2:, from which
 
     μ_j = y_mean,j + y_scale,j s_j,   ∂μ_j/∂z = −(y_scale,j / z_scale) ⊙ (z_s s_j − t_j) / ℓ²_j,
     σ²_j = y²_scale,j max(σ²_f,j − ‖R_jᵀ k_j‖², 0).
@@ -80,24 +82,23 @@ def var_expr(gp, z, kvec=None):
 
 
 
-def kernel_exponents(gp, sel, n_cols: int) -> np.ndarray:
-    """G ((2 n_cols + 1) × (n_out M)) with log k_jm(z) = [c, c ⊙ c, 1] G[:, j M + m].
-
-    ``c`` is a row of ``n_cols`` numbers holding z at the columns ``sel`` (the other
-    columns get zero rows); see the module notes ("batched form").
-    """
-    sel = np.asarray(sel)
+def kernel_exponents(gp) -> np.ndarray:
+    """G ((d + 1) × (n_out M)): log k̃_jm(z) = [z, 1] G[:, j M + m] (module notes)."""
     U, ls = np.asarray(gp.inducing_, float), np.asarray(gp.lengthscales_, float)
     M, n_out = U.shape[0], ls.shape[0]
-    w = 1.0 / (gp.z_scale_[None, :] * ls) ** 2                 # (n_out, d)
-    c = gp.z_mean_ + gp.z_scale_ * U                            # (M, d): inducing points, z units
-    G = np.zeros((2 * n_cols + 1, n_out * M))
+    G = np.zeros((U.shape[1] + 1, n_out * M))
     for j in range(n_out):
-        cols = slice(j * M, (j + 1) * M)
-        G[sel, cols] = (w[j] * c).T
-        G[n_cols + sel, cols] = -0.5 * w[j][:, None]
-        G[2 * n_cols, cols] = np.log(gp.signal_var_[j]) - 0.5 * (w[j] * c * c).sum(axis=1)
+        a = U / (gp.z_scale_ * ls[j] ** 2)                      # (M, d): w_j (c_m − z_mean)
+        G[:-1, j * M:(j + 1) * M] = a.T
+        G[-1, j * M:(j + 1) * M] = (np.log(gp.signal_var_[j]) - a @ gp.z_mean_
+                                    - 0.5 * ((U / ls[j]) ** 2).sum(axis=1))
     return G
+
+
+def log_scale(gp, z):
+    """log c_j(z) = −½ Σ_i w_ji (z_i − z_mean,i)² (n_out × 1, SX) of :func:`kernel_exponents`."""
+    zs = (z - ca.DM(gp.z_mean_)) / ca.DM(gp.z_scale_)
+    return ca.vertcat(*(-0.5 * ca.sumsqr(zs / ca.DM(ls)) for ls in gp.lengthscales_))
 
 
 def product_factors(gp) -> np.ndarray:

@@ -56,7 +56,7 @@ from ..gp.data import nominal_fingerprint
 from ..gp.defaults import default_model_path
 from ..gp.files import GPModelError
 from ..gp.sparse import SparseGP
-from ..gp.symbolic import kernel_exponents, posterior_from_products, product_factors
+from ..gp.symbolic import kernel_exponents, log_scale, posterior_from_products, product_factors
 from ..vehicle.nominal import NominalModel, dynamics_expr, rk4_expr
 from ..vehicle.params import VehicleParams
 from .model import regressor
@@ -237,21 +237,23 @@ class GpLayer:
         self.lagged = gp.regressor == "lagged"
         M, d = gp.inducing_.shape
         self._M, nv = M, M + 1 + d          # v_j = k_jᵀ [R_j | α_j | α_j ⊙ U]
-        # stage column [X̄_t, Ȳ_t, ψ̄_t; z̄_t (d); z̄_t ⊙ z̄_t (d); 1] with the regressor
+        # stage column [X̄_t, Ȳ_t, ψ̄_t; z̄_t (d); 1] with the regressor
         # z = [v_x, v_y, ω, D, δ(, D_prev, δ_prev)] (mpc/model.py), so x̄_t is its first 6
-        # entries: the kernel exponents of all outputs are one product of its last 2d + 1
-        # entries with G (gp/symbolic.py, "batched form")
+        # entries: the scaled kernel exponents of all outputs are one product of its last
+        # d + 1 entries with G (gp/symbolic.py, "batched form")
         self._d = d
-        col = ca.SX.sym("col", 3 + 2 * d + 1)
+        col = ca.SX.sym("col", 3 + d + 1)
         x, u, up = col[:NV], col[6:8], (col[8:10] if self.lagged else None)
         z = regressor(x, u, up, gp.regressor)
         assert ca.is_equal(z, col[3:3 + d], 1), "the regressor layout of mpc/model.py changed"
-        self._G = kernel_exponents(gp, np.arange(d), d)
+        self._G = kernel_exponents(gp)
         self._C = product_factors(gp)
         self._Cm = np.ascontiguousarray(self._C[:, :, M:])            # mean only: [α | α ⊙ U]
-        v, q = ca.SX.sym("v", ND * nv), ca.SX.sym("q", ND)           # q_j = k_jᵀ W_j k_j
-        V = ca.reshape(v, nv, ND).T                                   # row j = v_j
-        mu, J, var = posterior_from_products(gp, z, V[:, M], V[:, M + 1:], q)
+        v, q = ca.SX.sym("v", ND * nv), ca.SX.sym("q", ND)           # q_j = ‖R_jᵀ k̃_j‖²
+        c = ca.exp(log_scale(gp, z))                                  # k_j = c_j k̃_j
+        V = ca.reshape(v, nv, ND).T                                   # row j = ṽ_j
+        mu, J, var = posterior_from_products(gp, z, c * V[:, M], ca.repmat(c, 1, d) * V[:, M + 1:],
+                                             c * c * q)
         if not self.lagged:                                   # the stage's z has 7 columns
             J = ca.horzcat(J, ca.SX.zeros(ND, NI))
         rows = ca.vertcat(mu, ca.vec(J.T))                    # P_GP of the stage
@@ -265,7 +267,7 @@ class GpLayer:
             rows, ca.vec(A_x), ca.vec(A_u), ca.vec(A_p), ca.vec(K), var + ca.DM(self.var_nu))],
                             {"cse": True})
         # one compiled call: the stage map, then recursion (8) and the margins
-        Zs, Vs = ca.MX.sym("Z", 3 + 2 * d + 1, N), ca.MX.sym("V", ND * nv, N)
+        Zs, Vs = ca.MX.sym("Z", 3 + d + 1, N), ca.MX.sym("V", ND * nv, N)
         Qs = ca.MX.sym("q", ND, N)
         # road frame and plan positions, one contiguous block per quantity (node-major):
         # p_L (2), p_R (2), r (2), Φ, κ, p̄ (2) at the N+1 nodes
@@ -278,7 +280,7 @@ class GpLayer:
         names = ("rows", "A_x", "A_u", "A_p", "K", "var", "S", "lane", "sig_s")
         layer = ca.Function(f"gp_layer_{N}", [Zs, Vs, Qs, Fs],
                             [ca.densify(e) for e in (*st, S, lane, sig_s)])
-        self._Z = np.zeros((N, 3 + 2 * d + 1))
+        self._Z = np.zeros((N, 3 + d + 1))
         self._Z[:, -1] = 1.0
         self._E = np.zeros((N, ND * M))                          # exponents, then k_j
         self._V = np.zeros((N, ND, nv))
@@ -296,7 +298,7 @@ class GpLayer:
         if cfg.sqp_passes > 1:   # later passes re-linearise the mean at the new iterate
             vm = ca.SX.sym("vm", ND * (1 + d))
             Vm = ca.reshape(vm, 1 + d, ND).T
-            mu_m, J_m, _ = posterior_from_products(gp, z, Vm[:, 0], Vm[:, 1:])
+            mu_m, J_m, _ = posterior_from_products(gp, z, c * Vm[:, 0], ca.repmat(c, 1, d) * Vm[:, 1:])
             if not self.lagged:
                 J_m = ca.horzcat(J_m, ca.SX.zeros(ND, NI))
             mean = ca.Function("gp_mean_rows", [col, vm],
@@ -306,43 +308,48 @@ class GpLayer:
 
     @staticmethod
     def _propagation(gs: GpSettings, N: int) -> ca.Function:
-        Ax, Au = ca.SX.sym("Ax", NV * NV, N), ca.SX.sym("Au", NV * NI, N)
-        Ap, K = ca.SX.sym("Ap", NV * NI, N), ca.SX.sym("K", NI * NV, N)
-        var = ca.SX.sym("var", ND, N)
-        F = ca.SX.sym("F", 10, N + 1)        # p_L (2), p_R (2), r (2), Φ, κ, p̄ (2)
-        # blocks of Σ_ξ = [[Σ_x, Σ_xp], [Σ_px, Σ_p]] (docs/gp.md); only upper halves are formed
-        Sx = ca.SX(ca.DM(np.diag(np.square(gs.initial_std))))
-        Sxp, Sp = ca.SX(NV, NI), ca.SX(NI, NI)
+        """Recursion (8) on ξ and the margins at every node: one stage looped by mapaccum
+        (a small loop body instead of N unrolled stages: the code stays in the instruction
+        cache). Inputs as columns per stage (A_x, A_u, A_p, K column-major, var) and
+        per node (F: p_L (2), p_R (2), r (2), Φ, κ, p̄ (2)); outputs vec Σ_ξ, Δ_lat, σ_s."""
+        def margins(Sxy, f):
+            d = f[2:4] - f[0:2]
+            width = ca.norm_2(d)
+            n_hat = d / width
+            sigma_n = ca.sqrt(ca.fmax(ca.bilin(Sxy, n_hat, n_hat), 0.0))
+            lane = ca.fmin(ca.fmin(gs.beta_lane * sigma_n, gs.delta_lat_max_m), 0.5 * width)
+            tau = ca.vertcat(ca.cos(f[6]), ca.sin(f[6]))                     # III-B 2
+            nrm = ca.vertcat(-ca.sin(f[6]), ca.cos(f[6]))
+            e_c = ca.dot(nrm, f[8:10] - f[4:6])
+            den = ca.fmax(1 - f[7] * e_c, gs.min_denominator)
+            return lane, ca.sqrt(ca.fmax(ca.bilin(Sxy, tau, tau), 0.0)) / den   # (13)
 
         def sym(P):  # the symmetric matrix of P's upper half (P's lower half is never used)
             return ca.triu(P) + ca.triu(P, False).T
 
-        sig, lane, sig_s = [], [], []
-        for t in range(N + 1):
-            if t > 0:    # eq. (8) on ξ: A_cl = [[Ā, A_p], [−K, 0]], Ā = A_x − A_u K
-                Kt = ca.reshape(K[:, t - 1], NI, NV)
-                Ap_t = ca.reshape(Ap[:, t - 1], NV, NI)
-                Ab = ca.reshape(Ax[:, t - 1], NV, NV) - ca.reshape(Au[:, t - 1], NV, NI) @ Kt
-                M1 = Ab @ Sx + Ap_t @ Sxp.T                  # rows x of A_cl Σ_ξ
-                M2 = Ab @ Sxp + Ap_t @ Sp
-                Sx, Sxp, Sp = (sym(M1 @ Ab.T + M2 @ Ap_t.T) + ca.diag(ca.vertcat(0, 0, 0, var[:, t - 1])),
-                               -M1 @ Kt.T, sym(Kt @ Sx @ Kt.T))
-            S = ca.blockcat(Sx, Sxp, Sxp.T, Sp)
-            f = F[:, t]
-            d = f[2:4] - f[0:2]
-            width = ca.norm_2(d)
-            n_hat = d / width
-            sigma_n = ca.sqrt(ca.fmax(ca.bilin(Sx[:2, :2], n_hat, n_hat), 0.0))
-            lane.append(ca.fmin(ca.fmin(gs.beta_lane * sigma_n, gs.delta_lat_max_m),
-                                0.5 * width))                                # III-B 2
-            tau = ca.vertcat(ca.cos(f[6]), ca.sin(f[6]))
-            nrm = ca.vertcat(-ca.sin(f[6]), ca.cos(f[6]))
-            e_c = ca.dot(nrm, f[8:10] - f[4:6])
-            den = ca.fmax(1 - f[7] * e_c, gs.min_denominator)
-            sig_s.append(ca.sqrt(ca.fmax(ca.bilin(Sx[:2, :2], tau, tau), 0.0)) / den)  # (13)
-            sig.append(ca.vec(ca.densify(S)))
-        return ca.Function(f"gp_prop_{N}", [Ax, Au, Ap, K, var, F],
-                           [ca.horzcat(*sig), ca.horzcat(*lane), ca.horzcat(*sig_s)])
+        S = ca.SX.sym("S", NA, NA)    # Σ_ξ = [[Σ_x, Σ_xp], [Σ_px, Σ_p]] (symmetric)
+        Sx, Sxp, Sp = S[:NV, :NV], S[:NV, NV:], S[NV:, NV:]
+        ax, au = ca.SX.sym("Ax", NV * NV), ca.SX.sym("Au", NV * NI)
+        ap, k = ca.SX.sym("Ap", NV * NI), ca.SX.sym("K", NI * NV)
+        var, f = ca.SX.sym("var", ND), ca.SX.sym("f", 10)
+        Kt, Ap_t = ca.reshape(k, NI, NV), ca.reshape(ap, NV, NI)
+        Ab = ca.reshape(ax, NV, NV) - ca.reshape(au, NV, NI) @ Kt   # A_cl = [[Ā, A_p], [−K, 0]]
+        M1 = Ab @ Sx + Ap_t @ Sxp.T                                   # rows x of A_cl Σ_ξ
+        M2 = Ab @ Sxp + Ap_t @ Sp
+        Sx1 = sym(M1 @ Ab.T + M2 @ Ap_t.T) + ca.diag(ca.vertcat(0, 0, 0, var))   # eq. (8)
+        S1 = ca.blockcat(Sx1, -M1 @ Kt.T, (-M1 @ Kt.T).T, sym(Kt @ Sx @ Kt.T))
+        stage = ca.Function("gp_prop_stage", [S, ax, au, ap, k, var, f],
+                            [ca.densify(S1), *margins(Sx1[:2, :2], f)])
+        node0 = ca.Function("gp_prop_node0", [S, f], [*margins(Sx[:2, :2], f)])
+        S0 = ca.DM(np.diag(np.r_[np.square(gs.initial_std), 0.0, 0.0]))
+        Ax, Au = ca.MX.sym("Ax", NV * NV, N), ca.MX.sym("Au", NV * NI, N)
+        Ap, K = ca.MX.sym("Ap", NV * NI, N), ca.MX.sym("K", NI * NV, N)
+        Var, F = ca.MX.sym("var", ND, N), ca.MX.sym("F", 10, N + 1)
+        Ss, lane, sig_s = stage.mapaccum(N)(S0, Ax, Au, Ap, K, Var, F[:, 1:])
+        lane0, sig0 = node0(S0, F[:, 0])
+        return ca.Function(f"gp_prop_{N}", [Ax, Au, Ap, K, Var, F],
+                           [ca.horzcat(ca.vec(S0), ca.reshape(Ss, NA * NA, N)),
+                            ca.horzcat(lane0, lane), ca.horzcat(sig0, sig_s)])
 
     def __call__(self, xbar: np.ndarray, ubar: np.ndarray, frame,
                  u_prev: np.ndarray | None = None) -> Tightening:
@@ -362,7 +369,7 @@ class GpLayer:
         """
         self._kernels(xbar, ubar, u_prev)
         np.matmul(self._Ej, self._C, out=self._Vj)                  # v_j = k_jᵀ C_j
-        np.vecdot(self._VR, self._VR, out=self._q)                  # ‖R_jᵀ k_j‖² = k_jᵀ W_j k_j
+        np.vecdot(self._VR, self._VR, out=self._q)                  # ‖R_jᵀ k̃_j‖²
         pl, pr, r, phi, kappa, pbar = self._Fb
         pl[...], pr[...], r[...] = frame.p_left, frame.p_right, frame.xy
         phi[...], kappa[...], pbar[...] = frame.heading, frame.kappa, xbar[:, :2]
@@ -382,15 +389,14 @@ class GpLayer:
         return self._mean().reshape(self.N, 24)
 
     def _kernels(self, xbar, ubar, u_prev) -> None:
-        """Stage columns (x̄_t, ū_t, ū_t−1, z̄_t², 1) and all kernel values k_jm(z̄_t)."""
+        """Stage columns (x̄_t, ū_t, ū_t−1, 1) and all scaled kernel values k̃_jm(z̄_t)."""
         Z, N, d = self._Z, self.N, self._d
         Z[:, :6], Z[:, 6:8] = xbar[:N, :6], ubar[:, :2]
         if self.lagged:          # u_prev,t = ū_t−1, u_prev,0 the applied command
             if u_prev is None:
                 raise ValueError("a GP with the 'lagged' regressor needs u_prev")
             Z[0, 8:10], Z[1:, 8:10] = u_prev[:2], ubar[:-1, :2]
-        np.square(Z[:, 3:3 + d], out=Z[:, 3 + d:3 + 2 * d])
-        np.matmul(Z[:, 3:], self._G, out=self._E)                  # log k_jm
+        np.matmul(Z[:, 3:], self._G, out=self._E)                  # log k̃_jm
         np.exp(self._E, out=self._E)
 
 
