@@ -134,3 +134,17 @@ def test_daqp_working_set_adds_all_rows_after_max_rounds(qps_and_refs):
     assert sol.status == QpStatus.SOLVED and s.last_rounds == 2
     assert s.last_rows == s._nrow
     assert_same(sol, ref)
+
+
+@pytest.mark.parametrize("warm_start", [True, False])
+def test_daqp_reused_after_any_previous_qp_gives_the_fresh_solution(qps_and_refs, warm_start):
+    """A solver's state (rows loaded before, warm start) never leaks into the next QP:
+    every ordered pair of recorded QPs, solved one after the other by one instance."""
+    qps, refs = qps_and_refs
+    for i, first in enumerate(qps):
+        for j, (second, ref) in enumerate(zip(qps, refs)):
+            s = make_solver("daqp", first.dims, warm_start=warm_start, **OPTS["daqp"])
+            s.solve(first)
+            sol = s.solve(second)
+            assert sol.status == QpStatus.SOLVED, (i, j)
+            assert_same(sol, ref)

@@ -130,7 +130,8 @@ class DaqpSolver(QpSolver):
         self._mb[0], self._mb[1] = np.inf, -np.inf
         self._msense = np.zeros(k, dtype=np.intc)
         self._mrho, self._mw = np.full(k, 1e-6), np.zeros(k)
-        self._rows = np.zeros(0, dtype=int)
+        self._rows = np.zeros(0, dtype=int)  # rows of the last solution's working set
+        self._loaded = 0                      # rows written into the model's arrays
         self._model = None
 
     # -- one QP ------------------------------------------------------------------------
@@ -167,7 +168,7 @@ class DaqpSolver(QpSolver):
         k, n = rows.size, c.n
         if k > self._cap:
             self._capacity(c, 2 * k)
-        M, old = self._M, self._rows.size
+        M, old = self._M, self._loaded  # rows in the model now (the rest are zero)
         if k:
             nb = int(np.searchsorted(rows, n))  # input rows first (indices sorted)
             a = np.zeros((k, n))
@@ -186,7 +187,7 @@ class DaqpSolver(QpSolver):
             M[k:old] = 0.0
             self._mb[0, k:old], self._mb[1, k:old], self._msense[k:old] = np.inf, -np.inf, 0
             self._mrho[k:old], self._mw[k:old] = 1e-6, 0.0
-        self._rows = rows
+        self._rows, self._loaded = rows, k
         if self._model is None:
             self._model = daqp.Model()
             self._model.settings = {"iter_limit": self.max_iter, "primal_tol": self.tol,
