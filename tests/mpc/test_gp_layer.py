@@ -191,3 +191,60 @@ def test_model_file_is_found_by_path_and_checked(tmp_path):
         load_gp(CFG.gp, NominalModel(PAPER_CAR, CFG.Ts, n_sub=3))
     with pytest.raises(GPModelError, match="not found"):
         load_gp(CFG.gp.replace(model=str(tmp_path / "missing.npz")), nom)
+
+
+def test_tightening_is_a_snapshot_and_sigma_is_exactly_symmetric(setup):
+    """The fields are views of the call's own copy: a later call does not change them."""
+    ctrl, ref, _, xbar, ubar, u_prev, tight = setup
+    before = {k: np.array(getattr(tight, k)) for k in tight._fields}
+    xb = xbar.copy()
+    xb[:, 3] += 1.0
+    other = ctrl.gp_layer(xb, ubar, ref.frame(xb[:, 6]), u_prev)
+    assert not np.allclose(other.gp_rows, tight.gp_rows)
+    for k, v in before.items():
+        np.testing.assert_array_equal(getattr(tight, k), v)
+    np.testing.assert_array_equal(tight.Sigma_xi, np.swapaxes(tight.Sigma_xi, 1, 2))
+    assert tight.Sigma.shape == (CFG.N + 1, 6, 6) and tight.gp_rows.shape == (CFG.N, 24)
+
+
+def test_paper_regressor_layer_against_numpy():
+    """A GP on eq. (4)'s z (no u_prev): rows = predict (zero u_prev columns), A_p = 0, var_d
+    = predict + Σ_ν, and Σ_ξ against the generic propagator."""
+    from platoonmpc.gp.sparse import SparseGP
+    rng = np.random.default_rng(7)
+    Z = rng.uniform(-1, 1, (400, 5)) * [8, 0.5, 0.3, 0.8, 0.1] + [22, 0, 0, 0.1, 0]
+    Y = np.column_stack([0.02 * np.sin(Z[:, 0] / 4) + 0.01 * Z[:, 3], 0.05 * Z[:, 1] * Z[:, 4],
+                         0.01 * np.cos(Z[:, 2])]) + 1e-3 * rng.standard_normal((400, 3))
+    gp = SparseGP(n_inducing=30, n_hyper=200, regressor="paper").fit(Z, Y)
+    layer = GpLayer(PAPER_CAR, CFG, gp)
+    assert not layer.lagged
+    ref = load_road("gra_a90").lane_reference(1)
+    N = CFG.N
+    xbar = np.zeros((N + 1, 7))
+    xbar[:, 6] = 760 + 2.2 * np.arange(N + 1)
+    fr = ref.frame(xbar[:, 6])
+    xbar[:, :3] = np.column_stack([fr.xy, fr.heading])
+    xbar[:, 3:6] = [22.0, 0.05, 0.01]
+    ubar = np.tile([0.12, 0.01, 22.0], (N, 1)) + 0.01 * rng.standard_normal((N, 3))
+    tight = layer(xbar, ubar, fr, None)
+    mu, var, J = gp.predict(np.column_stack([xbar[:-1, 3:6], ubar[:, :2]]), return_jacobian=True)
+    np.testing.assert_allclose(tight.gp_rows[:, :3], mu, rtol=1e-9, atol=1e-12)
+    rows_J = tight.gp_rows[:, 3:].reshape(N, 3, 7)
+    np.testing.assert_allclose(rows_J[:, :, :5], J, rtol=1e-9, atol=1e-12)
+    assert np.all(rows_J[:, :, 5:] == 0) and np.all(tight.A_p == 0)
+    np.testing.assert_allclose(tight.var_d, var + gp.noise_var_ * gp.y_scale_**2, rtol=1e-6,
+                               atol=1e-7 * float(np.max(gp.signal_var_ * gp.y_scale_**2)))
+    nom = NominalModel(PAPER_CAR, CFG.Ts, CFG.n_sub)
+    for t in (0, N - 1):
+        _, A, B = nom.f_disc_jac(xbar[t, :6], ubar[t, :2])
+        np.testing.assert_allclose(tight.A_x[t], np.asarray(A) + B_D6 @ J[t][:, :3] @ B_D6.T,
+                                   rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(tight.A_u[t], np.asarray(B) + B_D6 @ J[t][:, 3:5],
+                                   rtol=1e-9, atol=1e-12)
+    z = np.zeros
+    Ahat = np.block([[tight.A_x, tight.A_p], [z((N, 2, 6)), z((N, 2, 2))]])
+    Bhat = np.concatenate([tight.A_u, np.broadcast_to(np.eye(2), (N, 2, 2))], axis=1)
+    Khat = np.concatenate([tight.K, z((N, 2, 2))], axis=2)
+    S = CovariancePropagator(N, 8, 2)(Ahat, Bhat, Khat, np.vstack([B_D6, z((2, 3))]),
+                                      tight.var_d, z(3), tight.Sigma_xi[0])
+    np.testing.assert_allclose(tight.Sigma_xi, S, rtol=1e-9, atol=1e-14)
