@@ -291,8 +291,16 @@ class GpLayer:
                     for a, b in zip(blocks[:-1], blocks[1:])]
         # views for the products (batched over the outputs j)
         self._Ej = self._E.reshape(N, ND, M).transpose(1, 0, 2)     # (ND, N, M): k_j at z̄_t
-        self._Vj = self._V.transpose(1, 0, 2)
-        self._VR = self._V[:, :, :M]                                 # k_jᵀ R_j
+        # R_j lower triangular: k̃ᵀR_j = [k̃ᵀ R_j[:, :h] | k̃[h:]ᵀ R_j[h:, h:]], the zero block
+        # R_j[:h, h:] is never read; v_j = [k̃[h:]ᵀR_22 | k̃ᵀ[R_j[:, :h] | α_j | α_j ⊙ U]]
+        h = M // 2
+        self._h = h
+        self._C1 = np.ascontiguousarray(np.concatenate([self._C[:, :, :h], self._C[:, :, M:]], 2))
+        self._C2 = np.ascontiguousarray(self._C[:, h:, h:M])
+        self._Eh = self._Ej[:, :, h:]
+        self._V1 = self._V.transpose(1, 0, 2)[:, :, M - h:]
+        self._V2 = self._V.transpose(1, 0, 2)[:, :, :M - h]
+        self._VR = self._V[:, :, :M]                                 # ‖·‖² = ‖k̃ᵀ R_j‖²
         self._at = dict(zip(names, self._call.at))
         self._mean = None
         if cfg.sqp_passes > 1:   # later passes re-linearise the mean at the new iterate
@@ -368,7 +376,8 @@ class GpLayer:
             GP, whose stage t sees u_prev,t = ū_t−1.
         """
         self._kernels(xbar, ubar, u_prev)
-        np.matmul(self._Ej, self._C, out=self._Vj)                  # v_j = k_jᵀ C_j
+        np.matmul(self._Ej, self._C1, out=self._V1)                 # v_j (module notes)
+        np.matmul(self._Eh, self._C2, out=self._V2)
         np.vecdot(self._VR, self._VR, out=self._q)                  # ‖R_jᵀ k̃_j‖²
         pl, pr, r, phi, kappa, pbar = self._Fb
         pl[...], pr[...], r[...] = frame.p_left, frame.p_right, frame.xy
