@@ -33,14 +33,26 @@ rotation invariant) and ``gp.lqr_r``. At stage t the gain is interpolated linear
 between those designs and rotated to the heading ψ̄_t, K_t = K(v̄_x) T(ψ̄_t)ᵀ
 (:func:`~platoonmpc.mpc.uncertainty.rotate_gain`).
 
-**Cost.** The GP is evaluated once per step, here: (i) one compiled map over the stages
-gives, from one set of kernel vectors per stage, μ_GP(z̄_t) and its closed-form J_t — the
-stage parameters ``P_GP`` of :mod:`~platoonmpc.mpc.stage`, so the QP's dynamics need no GP
-code of their own — the kernel vectors k_j(z̄_t), A_x, A_u, A_p and K_t; (ii) Σ_d^GP(z̄_t)
-= y²_scale (σ²_f − ‖k_jᵀ R_j‖²) with the Cholesky factor W_j = R_j R_jᵀ as one batched
-(N × M)(M × M) BLAS product per output in NumPy (in generated scalar code the same
-triangular product costs ~6× more and triples the code); (iii) a compiled call for the
-recursion (8) and the margins. Further SQP passes re-linearise the mean only
+**Cost.** The GP is evaluated once per step, here, by four NumPy calls and one compiled
+call on persistent buffers (the only allocation is the result's copy): (i) the scaled kernel
+values k̃_jm(z̄_t) of all N stages, M inducing points and 3 outputs as the exponential of one
+(N × (d+1)) ((d+1) × 3M) product (:mod:`~platoonmpc.gp.symbolic`, "batched form"; NumPy's
+exp is vectorised); (ii) ṽ_j = k̃_jᵀ [R_j | α_j | α_j ⊙ U] as two batched BLAS products
+that never read the zero upper-right block of the Cholesky factor R_j (W_j = R_j R_jᵀ),
+and ‖R_jᵀ k̃_j‖² by ``vecdot``; (iii) one compiled function: a map over the stages giving
+μ_GP(z̄_t) and its closed-form J_t (the stage parameters ``P_GP`` of
+:mod:`~platoonmpc.mpc.stage`, so the QP's dynamics need no GP code of their own),
+Σ_d^GP(z̄_t) + Σ_ν, A_x, A_u, A_p (AD of the RK4 map plus B_d J_t) and K_t, then the
+recursion (8) and the margins as one stage looped by ``mapaccum``. Measured on the 2-core
+machine at load ≈ 1 (medians / p99, µs; docs/gp.md): one call in isolation 61 / 115
+(before: 235 / 410), in the ``single-lap`` closed loop (cold caches) ``gp_ms`` 84 / 200
+(before: 310 / 500); of the isolated call the compiled part takes ≈ 22 (the RK4 Jacobian
+≈ 17 of it), the R_j products ≈ 18, the exponent product and exp ≈ 9. Measured slower and
+not kept: the kernels and ‖R_jᵀk_j‖² in generated scalar code (the 42 000 divisions and the
+6 000 scalar exp of the former kernel code took ≈ 130 µs; the generated sum of squares is
+latency bound), SciPy's triangular/symmetric BLAS products per output (call overhead),
+the recursion unrolled over the N stages (in the closed loop its 31 k-instruction body
+missed the instruction cache: +15 µs). Further SQP passes re-linearise the mean only
 (:meth:`GpLayer.mean_rows`).
 """
 
