@@ -26,7 +26,9 @@ in z units c_m = z_mean + z_scale ⊙ u_m, expanding around z_mean,
 
 (:func:`log_scale`): the 3 M scaled kernels k̃_jm = k_jm / c_j(z) of a point are the
 exponentials of one row of a matrix product, and c_j(z) ≤ 1 is a factor per point and
-output. Then ṽ_j = k̃_jᵀ [R_j | α_j | α_j ⊙ U] gives ‖R_jᵀ k_j‖² = c_j² ‖ṽ_j,1:M‖²,
+output. log k̃_jm ≤ log σ²_f,j + ‖z_s/ℓ_j‖ ‖u_m/ℓ_j‖ (Cauchy–Schwarz), so k̃ overflows only
+for a regressor several hundred lengthscales away from the data mean (the shipped model:
+≈ 260), far outside any state the vehicle model describes. Then ṽ_j = k̃_jᵀ [R_j | α_j | α_j ⊙ U] gives ‖R_jᵀ k_j‖² = c_j² ‖ṽ_j,1:M‖²,
 s_j = k_jᵀ α_j = c_j ṽ_j,M+1 and t_j = Uᵀ(α_j ⊙ k_j) = c_j ṽ_j,M+2:, from which
 
     μ_j = y_mean,j + y_scale,j s_j,   ∂μ_j/∂z = −(y_scale,j / z_scale) ⊙ (z_s s_j − t_j) / ℓ²_j,
