@@ -129,3 +129,24 @@ def test_waypoint_validation():
         Centerline([[0, 0], [1, 0], [2, 0]])
     with pytest.raises(ValueError):
         Centerline([[0, 0], [1, 0], [1, 0], [2, 0], [3, 0]])
+
+
+@pytest.mark.parametrize("kind", ["open", "closed", "lane change"])
+def test_compiled_frame_equals_the_numpy_frame(kind, monkeypatch):
+    """The registered-size (controller) path of frame() gives the NumPy path's values."""
+    from platoonmpc.road import centerline as cm, load_road
+    if kind == "open":
+        ref = load_road("gra_a90").lane_reference(1)
+    elif kind == "closed":
+        ref = load_road("circle").lane_reference(0)
+    else:  # corridor widths are functions of s
+        ref = load_road("gra_a90").lane_change_reference(0, 1, 400.0, 150.0)
+    s = np.linspace(-10.0, ref.length + 40.0, 23)  # beyond both ends (clamped / wrapped)
+    monkeypatch.setattr(cm, "_FRAME_FNS", {})
+    numpy_frame = ref.frame(s)
+    cm.register_frame_size(s.size)
+    fast = ref.frame(s)
+    again = ref.frame(s + 1.0)  # a new call does not overwrite the earlier frame
+    for name, a, b in zip(numpy_frame._fields, numpy_frame, fast):
+        np.testing.assert_allclose(b, a, rtol=0, atol=1e-12, err_msg=name)
+    assert not np.allclose(again.xy, fast.xy)

@@ -23,6 +23,7 @@ import numpy as np
 
 from ..codegen import Buffered, compiled
 from ..qp import QpStatus
+from ..road.centerline import register_frame_size
 from ..vehicle.nominal import NominalModel
 from ..vehicle.params import VehicleParams
 from .gp_layer import GpLayer, Tightening, load_gp
@@ -153,6 +154,7 @@ class RecedingHorizonController:
         self.u_lb = np.array([params.D_min, -params.delta_max, 0.0])
         self.u_ub = np.array([params.D_max, params.delta_max, lim.v_theta_max])
         self.n_rows = n_rows(cfg)
+        register_frame_size(cfg.N + 1)  # the road frame along the plan in one compiled call
         self._no_margin = np.zeros(cfg.N + 1)  # read-only defaults of _bounds
         self._no_front = np.full(cfg.N + 1, NO_FRONT)
         self._no_margin.setflags(write=False)

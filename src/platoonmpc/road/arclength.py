@@ -91,6 +91,7 @@ class ArcSpline:
             np.hstack([Cc, 2 * B, 6 * A]).T, np.hstack([D, Cc, 2 * B]).T,
         ]))
         self._cols = self._T.T.tolist()  # per-interval columns as floats, for eval_point
+        self.rows_table = np.ascontiguousarray(self._T.T)  # (m, 36): one row per interval
 
     def reduce(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
         """Clamp (open) or wrap (closed) flat ``s`` [m]; return it and the lap count."""

@@ -23,10 +23,12 @@ from __future__ import annotations
 import math
 from typing import Callable, NamedTuple, Union
 
+import casadi as ca
 import numpy as np
 from numpy.typing import ArrayLike
 from scipy.spatial import cKDTree
 
+from ..codegen import compiled
 from .arclength import fit_arclength
 
 Width = Union[float, Callable[[np.ndarray], np.ndarray]]
@@ -208,7 +210,14 @@ class Centerline:
         return f.p_left, f.p_right
 
     def frame(self, s: ArrayLike) -> PathFrame:
-        """All path quantities at progress s in one evaluation (see :class:`PathFrame`)."""
+        """All path quantities at progress s in one evaluation (see :class:`PathFrame`).
+
+        For a 1-D ``s`` of a size registered with :func:`register_frame_size` (the
+        controller's N+1) the evaluation runs in one compiled call, same operations.
+        """
+        s = np.asarray(s, dtype=float)
+        if s.ndim == 1 and s.size in _FRAME_FNS:
+            return self._frame_compiled(s)
         out, red, lap, shape = self._rows(s)
         sp = np.hypot(out[3], out[4])
         t = out[3:5] / sp
@@ -228,6 +237,25 @@ class Centerline:
             heading.reshape(shape), kappa.reshape(shape),
             (p + wl * n).T.reshape(v), (p - wr * n).T.reshape(v),
         )
+
+    def _frame_compiled(self, s: np.ndarray) -> PathFrame:
+        fit, n = self._fit, s.size
+        fn = _FRAME_FNS[n]
+        red, lap = fit.reduce(s)
+        i = np.minimum(red * (1.0 / fit.h), fit.m - 1).astype(np.intp)
+        np.take(fit.rows_table, i, axis=0, out=fn.coeffs)
+        e = fn.extra
+        e[:, 0] = red - i * fit.h
+        if lap is None:
+            e[:, 1], e[:, 2] = red, 0.0
+        else:
+            e[:, 1], e[:, 2] = red + lap * fit.length, lap * fit.turn
+        wl, wr = self._wl, self._wr
+        e[:, 3] = wl(red) if callable(wl) else wl
+        e[:, 4] = wr(red) if callable(wr) else wr
+        out = fn()
+        return PathFrame(out[:, 0], out[:, 1:3], out[:, 9:11], out[:, 11:13], out[:, 3],
+                         out[:, 4], out[:, 5:7], out[:, 7:9])
 
     # ------------------------------------------------------------------ MPCC errors
     def _errors_flat(self, xy: ArrayLike, s: ArrayLike):
@@ -417,6 +445,48 @@ class Centerline:
         return s, e_c - kappa * e_l * moved, e_l + (kappa * e_c - 1.0) * moved, ok
 
 
+class _FrameFn:
+    """Compiled :meth:`Centerline.frame` of ``n`` points (road-independent: the spline
+    coefficients of each point's interval are an input). Per point, inputs are the 36
+    coefficients (a row of the interval table) and ``[u, s, Φ offset, w_L, w_R]``; the
+    output row is ``[s, x, y, Φ, κ, p_L (2), p_R (2), t (2), n (2)]``, the operations of
+    the NumPy path (Horner's scheme, then the frame)."""
+
+    def __init__(self, n: int):
+        k, e = ca.SX.sym("k", 36), ca.SX.sym("e", 5)
+        u = e[0]
+        x, y, phi, dx, dy, ddx, ddy = (((k[r] * u + k[9 + r]) * u + k[18 + r]) * u + k[27 + r]
+                                       for r in (0, 1, 2, 3, 4, 6, 7))
+        sp = ca.sqrt(dx * dx + dy * dy)
+        tx, ty = dx / sp, dy / sp
+        kappa = (dx * ddy - dy * ddx) / (sp * sp * sp)
+        row = ca.vertcat(e[1], x, y, phi + e[2], kappa, x - e[3] * ty, y + e[3] * tx,
+                         x + e[4] * ty, y - e[4] * tx, tx, ty, -ty, tx)
+        fn = compiled(ca.Function("road_frame", [k, e], [row]).map(n))
+        self.n = n
+        self.coeffs, self.extra = np.zeros((n, 36)), np.zeros((n, 5))
+        self._buf, self._eval = fn.buffer()
+        self._buf.set_arg(0, memoryview(self.coeffs))
+        self._buf.set_arg(1, memoryview(self.extra))
+
+    def __call__(self) -> np.ndarray:
+        out = np.empty((self.n, 13))  # fresh: a returned frame stays valid
+        self._buf.set_res(0, memoryview(out))
+        self._eval()
+        return out
+
+
+_FRAME_FNS: dict[int, _FrameFn] = {}
+
+
+def register_frame_size(n: int) -> None:
+    """Evaluate :meth:`Centerline.frame` of ``n`` points (1-D) in compiled code from now on
+    (a controller registers its N+1; other sizes keep the NumPy path)."""
+    n = int(n)
+    if n >= 2 and n not in _FRAME_FNS:
+        _FRAME_FNS[n] = _FrameFn(n)
+
+
 def _kappa(out: np.ndarray) -> np.ndarray:
     """Signed curvature [1/m] from table rows (9, n)."""
     return (out[3] * out[7] - out[4] * out[6]) / np.hypot(out[3], out[4]) ** 3
@@ -425,4 +495,4 @@ def _kappa(out: np.ndarray) -> np.ndarray:
 _ROT90 = np.array([[0.0, 1.0], [-1.0, 0.0]])  # row vector t @ _ROT90 = t rotated by +90°
 
 
-__all__ = ["Centerline", "Frenet", "PathFrame", "Width"]
+__all__ = ["Centerline", "Frenet", "PathFrame", "Width", "register_frame_size"]
