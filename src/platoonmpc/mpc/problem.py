@@ -55,8 +55,8 @@ class MpccProblem:
         self.qp.rho1[:], self.qp.rho2[:] = rho[:, 0], rho[:, 1]
         self.P_rows = np.zeros((N + 1, st.NP))  # one row per stage (CasADi's column-major P)
         self._P = self.P_rows.T
-        self._wf = np.ones(N + 1)
-        self._wf[-1] = cfg.weights.terminal_factor
+        self._P[st.P_WF] = 1.0  # constant rows: the terminal weight factor, Δu_N = 0
+        self._P[st.P_WF, -1] = cfg.weights.terminal_factor
         self.last_blocks: dict[str, np.ndarray] = {}
 
     def build(self, xbar: np.ndarray, ubar: np.ndarray, u_prev: np.ndarray, frame,
@@ -94,11 +94,10 @@ class MpccProblem:
              s_ref: np.ndarray, lane_margin: np.ndarray, s_max: np.ndarray) -> np.ndarray:
         """Write the stage parameters (``P_rows``) of :meth:`build`; returns ``u_{t−1}``, (N+1, 3)."""
         P, N = self._P, self.cfg.N
-        uext = np.vstack([u_prev, ubar])  # u_{t-1}, t = 0..N
         P[0:7] = xbar.T
-        P[7:10] = uext.T
-        P[10:13, :N] = np.diff(uext, axis=0).T
-        P[10:13, N] = 0.0
+        P[7:10, 0] = u_prev  # u_{t-1}, t = 0..N
+        P[7:10, 1:] = ubar.T
+        np.subtract(P[7:10, 1:], P[7:10, :N], out=P[10:13, :N])  # Δu_t (P[10:13, N] = 0)
         P[13:20, :N] = xbar[1:].T
         P[st.P_S0] = frame.s
         P[st.P_R0] = frame.xy.T
@@ -109,8 +108,7 @@ class MpccProblem:
         P[st.P_SREF] = s_ref
         P[st.P_MARGIN] = lane_margin
         P[st.P_SMAX] = s_max
-        P[st.P_WF] = self._wf
-        return uext
+        return P[7:10].T
 
     def unscale(self, zx: np.ndarray, zu: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Steps ``(δξ, δΔu)`` in physical units from the scaled QP solution."""
