@@ -30,6 +30,8 @@ def test_bench_backend_reports_percentiles():
     assert r["step_ms"]["max"] >= r["step_ms"]["p99"] >= r["step_ms"]["median"] >= 0.0
     assert r["qp_solver_ms"]["median"] <= r["qp_native_ms"]["median"] <= r["qp_ms"]["median"]
     assert 0.0 <= r["solver_calls_zero_fraction"] <= 1.0
+    called = r["qp_solver_called_ms"]  # None when every step was solved without a call
+    assert called["median"] is None or called["median"] > 0.0
     assert r["qp_failures"] == 0 and r["closed_loop_cost"] > 0
 
 

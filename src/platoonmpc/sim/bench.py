@@ -133,6 +133,7 @@ def bench_backend(backend: str, scenario: str, duration_s: float | None, gp: boo
            "qp_solver_ms": _stats(np.array(ctrl.solver_ms)[sl]),
            "qp_native_ms": _stats(np.array(ctrl.native_ms)[sl]),
            "solver_calls_zero_fraction": float(np.mean(np.array(ctrl.rounds)[sl] == 0)),
+           "qp_solver_called_ms": _stats(np.array(ctrl.solver_ms)[sl][np.array(ctrl.rounds)[sl] > 0]),
            "build_ms": _stats(log["build_ms"][sl]), "gp_ms": _stats(log["gp_ms"][sl]),
            "qp_iter_median": float(np.median(log["qp_iter"][sl])),
            "qp_failures": int(counters.get("qp_failures", 0)),
@@ -225,8 +226,10 @@ def format_table(res: dict) -> str:
                      f"time {r['speedup_vs_nmpc']:.1f}x")
         if RTI_REFERENCE in r["backends"]:
             zero = r["backends"][RTI_REFERENCE]["solver_calls_zero_fraction"]
+            called = r["backends"][RTI_REFERENCE]["qp_solver_called_ms"]
             lines.append(f"  {RTI_REFERENCE}: {100 * zero:.0f} % of steps needed no solver call "
-                         "(the unconstrained minimiser violated no row)")
+                         "(the unconstrained minimiser violated no row); solver-reported ms "
+                         f"med/p99/max over the steps with a call: {_ms(called)}")
     lines.append(f"worst cost ratio {res['rti_vs_nmpc_cost_ratio']['worst']:.4f}; smallest "
                  f"speed-up {res['speedup_vs_nmpc']:.1f}x; NMPC step median "
                  f"{res['nmpc_step_ms_median']:.2f} ms")
