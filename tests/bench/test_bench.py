@@ -7,7 +7,8 @@ from platoonmpc.cli import main
 from platoonmpc.mpc import default_config
 from platoonmpc.road.centerline import Centerline
 from platoonmpc.sim import bench
-from platoonmpc.sim.bench import bench_backend, closed_loop_cost, format_table, run_bench
+from platoonmpc.sim.bench import (bench_backend, bench_qp_replay, closed_loop_cost, format_table,
+                                  run_bench)
 
 
 def test_closed_loop_cost_hand_computed():
@@ -57,3 +58,11 @@ def test_bench_command_is_registered(capsys):
         main(["bench", "--help"])
     assert err.value.code == 0
     assert "--quick" in capsys.readouterr().out
+
+
+def test_qp_replay_times_the_qps_with_a_solver_call():
+    r = bench_qp_replay("single-braking", duration_s=None, reps=3)
+    assert r["qps"] >= 1  # braking in the curve reaches the friction polygon
+    assert r["rows_median"] >= 1 and r["rounds_max"] >= 1
+    assert 0.0 < r["solver_ms"]["median"] <= r["native_ms"]["median"]
+    assert len(r["samples"]["native_ms"]) == 3 * r["qps"]

@@ -14,9 +14,12 @@ ratio is ``rti_vs_nmpc_cost_ratio``.
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 
 from ..mpc.settings import Weights
+from ..qp import make_solver
 from ..road.files import load_road
 from ..sim.runner import make_controller, run_single
 from ..sim.scenario import load_run_config, scenario_file
@@ -28,6 +31,7 @@ SCENARIOS = ("single-lap", "single-braking")
 RTI_REFERENCE = "daqp"  # the default back-end: the RTI run compared with the NMPC
 WARMUP_STEPS = 5  # first steps include one-off setup (solver allocation, caches)
 QUICK_DURATION_S = 3.0
+QP_REPLAY_REPS = 50  # cold re-solves of each recorded QP
 
 
 def closed_loop_cost(log: dict, reference, weights: Weights) -> float:
@@ -143,6 +147,52 @@ def bench_backend(backend: str, scenario: str, duration_s: float | None, gp: boo
     return out
 
 
+class _Recorder:
+    """A condensed back-end that keeps a copy of every QP on which its solver was called."""
+
+    def __init__(self, solver):
+        self._solver, self.condensed, self.qps = solver, solver.condensed, []
+
+    def solve(self, qp):
+        return self._solver.solve(qp)
+
+    def solve_condensed(self, c):
+        sol = self._solver.solve_condensed(c)
+        if sol.info.get("rounds", 1) > 0:
+            self.qps.append(copy.deepcopy(c))
+        return sol
+
+    def __getattr__(self, name):
+        return getattr(self._solver, name)
+
+
+def bench_qp_replay(scenario: str, duration_s: float | None, reps: int = QP_REPLAY_REPS) -> dict:
+    """The QPs of a closed loop on which DAQP had to be called, solved again ``reps`` times
+    each from a cold start (no active-set warm start; the model is set up beforehand):
+    the time of the numerical part (factorisation, working-set rows, DAQP, row checks) and
+    DAQP's own solve time per QP, over all of them. The QP time of the paper's claim."""
+    run, _ = _closed_loop(scenario, duration_s, {"kind": "rti", "qp": {"backend": RTI_REFERENCE}})
+    ctrl = make_controller(PAPER_CAR, run.controller)
+    ctrl.solver = recorder = _Recorder(ctrl.solver)
+    run_single(run, progress=False, controller=ctrl)
+    qs = run.controller.qp
+    native, solver, rows, rounds = [], [], [], []
+    for c in recorder.qps:
+        s = make_solver(RTI_REFERENCE, c.dims, tol=qs.tol, max_iter=qs.max_iter, warm_start=False)
+        s.solve_condensed(c)  # set-up (allocation) excluded
+        for _ in range(reps):
+            sol = s.solve_condensed(c)
+            native.append(sol.info["native_ms"])
+            solver.append(sol.info["solver_ms"])
+        rows.append(sol.info["rows"])
+        rounds.append(sol.info["rounds"])
+    return {"scenario": scenario, "qps": len(recorder.qps), "reps": reps,
+            "rows_median": float(np.median(rows)) if rows else None,
+            "rounds_max": int(max(rounds)) if rounds else None,
+            "native_ms": _stats(native), "solver_ms": _stats(solver),
+            "samples": {"native_ms": native, "solver_ms": solver}}
+
+
 def bench_nmpc(scenario: str, duration_s: float | None) -> dict:
     """The full-NMPC baseline on ``scenario``: step time, IPOPT iterations, quality."""
     run, ref = _closed_loop(scenario, duration_s, {"kind": "nmpc"})
@@ -171,7 +221,7 @@ def run_bench(quick: bool = False, backends=BACKENDS, scenarios=SCENARIOS) -> di
         rti[GP_ROW] = bench_backend(RTI_REFERENCE, sc, duration, gp=True)
         nm = bench_nmpc(sc, duration)
         ref = rti.get(RTI_REFERENCE, next(iter(rti.values())))
-        per[sc] = {"backends": rti, "nmpc": nm,
+        per[sc] = {"backends": rti, "nmpc": nm, "qp_replay": bench_qp_replay(sc, duration),
                    "rti_vs_nmpc_cost_ratio": ref["closed_loop_cost"] / nm["closed_loop_cost"],
                    "speedup_vs_nmpc": nm["step_ms"]["median"] / ref["step_ms"]["median"]}
     out_b = {}
@@ -189,11 +239,17 @@ def run_bench(quick: bool = False, backends=BACKENDS, scenarios=SCENARIOS) -> di
     nm_step = _pooled([per[sc]["nmpc"] for sc in scenarios], "step_ms")
     ratios = {sc: per[sc]["rti_vs_nmpc_cost_ratio"] for sc in scenarios}
     ratios["worst"] = max(ratios.values())
+    replay = {k: _pooled([per[sc]["qp_replay"] for sc in scenarios], k)
+              for k in ("native_ms", "solver_ms")}
     for r in per.values():
-        for x in list(r["backends"].values()) + [r["nmpc"]]:
+        for x in list(r["backends"].values()) + [r["nmpc"], r["qp_replay"]]:
             x.pop("samples")
     span = f"first {QUICK_DURATION_S:g} s of each scenario (--quick)" if quick else "full scenarios"
     return {"backends": out_b, "nmpc_step": nm_step, "nmpc_step_ms_median": nm_step["median"],
+            "qp_replay": replay, "qp_replay_solver_ms_median": replay["solver_ms"]["median"],
+            "qp_replay_solver_ms_p99": replay["solver_ms"]["p99"],
+            "qp_replay_native_ms_median": replay["native_ms"]["median"],
+            "qp_replay_native_ms_p99": replay["native_ms"]["p99"],
             "rti_vs_nmpc_cost_ratio": ratios,
             "speedup_vs_nmpc": min(r["speedup_vs_nmpc"] for r in per.values()),
             "scenarios": per,
@@ -224,6 +280,10 @@ def format_table(res: dict) -> str:
                      f"{n['closed_loop_cost']:.6g}")
         lines.append(f"  RTI/NMPC cost ratio {r['rti_vs_nmpc_cost_ratio']:.4f}, NMPC/RTI step "
                      f"time {r['speedup_vs_nmpc']:.1f}x")
+        q = r["qp_replay"]
+        lines.append(f"  QP replay ({RTI_REFERENCE}, {q['qps']} QPs with a solver call, {q['reps']} "
+                     f"cold solves each, median {q['rows_median']} working rows): numerical part "
+                     f"ms {_ms(q['native_ms'])}, solver-reported {_ms(q['solver_ms'])}")
         if RTI_REFERENCE in r["backends"]:
             zero = r["backends"][RTI_REFERENCE]["solver_calls_zero_fraction"]
             called = r["backends"][RTI_REFERENCE]["qp_solver_called_ms"]
