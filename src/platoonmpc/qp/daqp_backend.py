@@ -86,6 +86,7 @@ class DaqpSolver(QpSolver):
         self._cqp: CondensedQp | None = None
         self._lam: np.ndarray | None = None  # multipliers of the last solve, all n + m rows
         self._nrow = 0  # rows n + m; 0 until the first QP
+        self._source: CondensedQp | None = None  # the QP the row data were built for
         self.last_rounds = self.last_rows = 0
 
     def solve(self, qp: OcpQp) -> QpSolution:
@@ -93,7 +94,10 @@ class DaqpSolver(QpSolver):
         t0 = time.perf_counter()
         if self._cqp is None or not np.all(np.isin(bounded_states(qp), self._cqp.box)):
             self._cqp = CondensedQp(qp.dims, bounded_states(qp))
-        sol = self.solve_condensed(condense(qp, self._cqp))
+        c = condense(qp, self._cqp)
+        if self._nrow and (c.rho1.tobytes(), c.rho2.tobytes()) != self._weights:
+            self._source = None  # new soft-row weights: rebuild the row data
+        sol = self.solve_condensed(c)
         sol.solve_ms = 1e3 * (time.perf_counter() - t0)
         return sol
 
@@ -108,6 +112,8 @@ class DaqpSolver(QpSolver):
         self._hit, self._low = np.empty(n + m, dtype=bool), np.empty(n + m, dtype=bool)
         self._zero = n + np.flatnonzero(c.zero_rows)
         self._unbounded = np.array([[np.inf], [-np.inf]])
+        self._no_solution = np.full(n, np.nan)
+        self._no_solution.setflags(write=False)
         self._tol = np.array([[self.tol], [-self.tol]])
         self._soft = np.zeros(n + m, dtype=np.intc)
         self._soft[n:][c.soft] = _SOFT
@@ -202,11 +208,17 @@ class DaqpSolver(QpSolver):
         return flag
 
     def solve_condensed(self, c: CondensedQp) -> QpSolution:
-        """Solve a condensed QP (fast path: the caller built ``c`` in place)."""
+        """Solve a condensed QP (fast path: the caller built ``c`` in place).
+
+        The soft-row weights (``c.rho1``, ``c.rho2``) and the row structure are read when a
+        QP object is first seen (a builder refills one object with fixed weights); a QP of
+        changed weights must come as another object or through :meth:`solve`.
+        """
         t0 = time.perf_counter()
         n, N, nu = c.n, self.dims.N, self.dims.nu
-        if not self._nrow or (c.rho1.tobytes(), c.rho2.tobytes()) != self._weights:
+        if c is not self._source:  # a builder's QP keeps its weights; solve() re-checks
             self._buffers(c)
+            self._source = c
         b = self._b
         b[0, :n], b[1, :n], b[0, n:], b[1, n:] = c.ub, c.lb, c.ubA, c.lbA
         b[:, self._zero] = self._unbounded
@@ -214,7 +226,7 @@ class DaqpSolver(QpSolver):
         warm = self.warm_start and self._lam is not None
         lam = self._lam.take(self._shift) if warm else None
         solver_s, iters, rounds, exitflag = 0.0, 0, 0, _NONCONVEX
-        w = np.full(n, np.nan)
+        w = self._no_solution
         self._g_at = None
         t1 = time.perf_counter()
         if self._factor(c):
@@ -268,6 +280,8 @@ class DaqpSolver(QpSolver):
         else:
             self._lam = None
         self.last_rounds, self.last_rows = rounds, int(self._rows.size)
+        if w is self._no_solution:
+            w = w.copy()
         g = self._g[n:] if self._g_at is w else None  # A w of the last check, if at w
         return QpSolution(c.states(w), w.reshape(N, nu), c.slack(w, g), status, iters,
                           1e3 * (time.perf_counter() - t0),
