@@ -96,3 +96,19 @@ def test_bad_config_names_the_field(path, value):
     node[path[-1]] = value
     with pytest.raises(ConfigError, match=path[-1]):
         build(MpccConfig, data)
+
+
+def test_controller_limits_blas_threads_unless_told_not_to():
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    def blas_threads():
+        return {i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"}
+
+    before = threadpool_limits(limits=2, user_api="blas")  # as a multi-threaded start
+    try:
+        MpccController(PAPER_CAR, default_config(blas_threads=None))
+        assert blas_threads() == {2}
+        MpccController(PAPER_CAR, default_config())
+        assert blas_threads() == {1}
+    finally:
+        before.restore_original_limits()

@@ -129,6 +129,10 @@ class MpccConfig(Frozen):
     kind: Literal["rti", "nmpc"] = Field(
         "rti", description="controller: rti (SQP/RTI with QPs) or nmpc (NLP solved to convergence)")
     nmpc: NmpcSettings = NmpcSettings()
+    blas_threads: Annotated[int, Field(ge=1, le=256)] | None = Field(
+        1, description="BLAS threads of the process, set when a controller is built (a "
+        "real-time step must not wait for BLAS worker threads on a busy machine); null "
+        "leaves them as they are")
 
 
 def default_config(**changes) -> MpccConfig:
