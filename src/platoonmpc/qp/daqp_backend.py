@@ -143,13 +143,16 @@ class DaqpSolver(QpSolver):
     # -- one QP ------------------------------------------------------------------------
 
     def _factor(self, c: CondensedQp) -> bool:
-        """Cholesky factor ``C`` of ``H`` and ``C⁻¹ f``; False if H is not ≻ 0."""
+        """Cholesky factor ``C`` of ``H`` (``C⁻¹ f`` follows on demand); False if not ≻ 0."""
         C, info = lapack.dpotrf(c.H, lower=1, clean=0)
-        if info != 0:
-            return False
-        self._C = C
-        self._fz, info = lapack.dtrtrs(C, c.f, lower=1)
+        self._C, self._fz = C, None
         return info == 0
+
+    def _linear_term(self, c: CondensedQp) -> np.ndarray:
+        """``C⁻¹ f``, the linear term of the least-distance form."""
+        if self._fz is None:
+            self._fz = lapack.dtrtrs(self._C, c.f, lower=1)[0]
+        return self._fz
 
     def _primal(self, z: np.ndarray) -> np.ndarray:
         """``w = C⁻ᵀ z``."""
@@ -198,11 +201,11 @@ class DaqpSolver(QpSolver):
             self._model = daqp.Model()
             self._model.settings = {"iter_limit": self.max_iter, "primal_tol": self.tol,
                                     "eps_prox": 0.0}
-            flag, _ = self._model.setup(np.eye(n), self._fz, M, self._mb[0], self._mb[1],
-                                        self._msense)
+            flag, _ = self._model.setup(np.eye(n), self._linear_term(c), M, self._mb[0],
+                                        self._mb[1], self._msense)
         else:
-            flag = self._model.update(f=self._fz, A=M, bupper=self._mb[0], blower=self._mb[1],
-                                      sense=self._msense)
+            flag = self._model.update(f=self._linear_term(c), A=M, bupper=self._mb[0],
+                                      blower=self._mb[1], sense=self._msense)
         if flag >= 0 and (k or old):
             self._model.soft_weights(rho_l=self._mrho, rho_u=self._mrho, w_l=self._mw, w_u=self._mw)
         return flag
@@ -238,10 +241,11 @@ class DaqpSolver(QpSolver):
                     mask |= lam != 0.0
                 rows = np.flatnonzero(mask)
             while True:
-                if rows.size == 0:  # unconstrained minimiser z = −C⁻¹ f: no DAQP call
-                    z, exitflag, info = -self._fz, 1, {"lam": np.zeros(0)}
+                if rows.size == 0:  # unconstrained minimiser w = −H⁻¹ f: no DAQP call
+                    exitflag, info = 1, {"lam": np.zeros(0)}
                     self._rows = rows
-                    w = self._primal(z)
+                    w = lapack.dpotrs(self._C, c.f, lower=1)[0]
+                    np.negative(w, out=w)
                     new = self._violated(c, w)
                     if new.size == 0:
                         break
