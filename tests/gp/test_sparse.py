@@ -258,3 +258,34 @@ def test_configuration_is_validated():
         SparseGP(regressor="future")
     with pytest.raises(RuntimeError, match="not fitted"):
         SparseGP().predict(np.zeros(5))
+
+
+def test_fit_runs_single_threaded_whatever_the_caller_set(monkeypatch):
+    """k-means, the subset hyper-parameter fit and the evidence optimisation all see one
+    BLAS/OpenMP thread (reproducible across thread counts); the caller's setting returns."""
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    import platoonmpc.gp.sparse as sparse
+
+    seen = []
+    real_kmeans_select, real_max = SparseGP._select_inducing, sparse.maximise_evidence
+
+    def threads():
+        return {i["num_threads"] for i in threadpool_info()}
+
+    def select(self, Zs):
+        seen.append(threads())
+        return real_kmeans_select(self, Zs)
+
+    def maximise(*args):
+        seen.append(threads())
+        return real_max(*args)
+
+    monkeypatch.setattr(SparseGP, "_select_inducing", select)
+    monkeypatch.setattr(sparse, "maximise_evidence", maximise)
+    Z, Y = _data(200, 5)
+    with threadpool_limits(2):
+        SparseGP(n_inducing=20, n_hyper=60, n_iter=5, random_state=0).fit(Z, Y)
+        after = threads()
+    assert seen == [{1}, {1}]
+    assert 2 in after

@@ -166,7 +166,16 @@ class SparseGP:
             Residual targets B_d⁺(x⁺ − f_nom(x, u)) (m/s, m/s, rad/s).
         metadata : dict, optional
             JSON-serialisable provenance stored with the model.
+
+        The whole fit runs with one BLAS and one OpenMP thread, whatever the process's
+        setting (a controller limits BLAS, the user may not): threaded reductions round
+        differently per thread count, and k-means and L-BFGS-B amplify that, so only a
+        fixed count makes the result reproducible across machines and callers.
         """
+        with threadpool_limits(1):
+            return self._fit(Z, Y, metadata)
+
+    def _fit(self, Z, Y, metadata: dict[str, Any] | None) -> "SparseGP":
         Z, Y = _check_xy(Z, Y, self.n_inputs)
         rng = np.random.default_rng(self.random_state)
         self.z_mean_ = Z.mean(axis=0)
@@ -179,12 +188,9 @@ class SparseGP:
         sub = rng.choice(len(Zs), size=min(len(Zs), self.n_hyper), replace=False)
         hyper = [self._fit_hyper(Zs[sub], Ys[sub, j]) for j in range(ND)]
         theta = np.log([np.r_[sf2, ell, sn2] for sf2, ell, sn2 in hyper])
-        # one BLAS thread: threaded reductions round differently from run to run and
-        # L-BFGS-B amplifies that; at M ≤ 100 threads gain little anyway
-        with threadpool_limits(1):
-            theta, self.inducing_, evidence = maximise_evidence(
-                theta, self.inducing_, Zs, Ys, _bounds(self.n_inputs), self.method, self.n_iter,
-                self.inducing_iter if self.inducing is None else 0)
+        theta, self.inducing_, evidence = maximise_evidence(
+            theta, self.inducing_, Zs, Ys, _bounds(self.n_inputs), self.method, self.n_iter,
+            self.inducing_iter if self.inducing is None else 0)
         self.signal_var_, self.noise_var_ = np.exp(theta[:, 0]), np.exp(theta[:, -1])
         self.lengthscales_ = np.exp(theta[:, 1:-1])
         post = [self._posterior(Zs, Ys[:, j], j) for j in range(ND)]
