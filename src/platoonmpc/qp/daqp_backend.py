@@ -138,7 +138,21 @@ class DaqpSolver(QpSolver):
         self._mrho, self._mw = np.full(k, 1e-6), np.zeros(k)
         self._rows = np.zeros(0, dtype=int)  # rows of the last solution's working set
         self._loaded = 0                      # rows written into the model's arrays
-        self._model = None
+        # set up now (≈ 0.3 ms: allocation), not at the first step that needs a solver call
+        self._model = daqp.Model()
+        self._model.settings = {"iter_limit": self.max_iter, "primal_tol": self.tol,
+                                "eps_prox": 0.0}
+        # every array handed to setup lives as long as the model (DAQP may keep pointers);
+        # all rows soft at setup: DAQP sizes its soft-constraint data then, and a row set
+        # up hard cannot take soft weights later (measured: corrupted memory)
+        self._I, self._f = np.eye(c.n), np.zeros(c.n)
+        self._msense[:] = _SOFT
+        flag, _ = self._model.setup(self._I, self._f, self._M, self._mb[0], self._mb[1],
+                                    self._msense)
+        if flag < 0:
+            raise RuntimeError(f"DAQP rejected an empty problem of {c.n} variables (flag {flag})")
+        self._model.soft_weights(rho_l=self._mrho, rho_u=self._mrho, w_l=self._mw, w_u=self._mw)
+        self._msense[:] = 0
 
     # -- one QP ------------------------------------------------------------------------
 
@@ -189,7 +203,8 @@ class DaqpSolver(QpSolver):
             sense = self._soft.take(rows)
             if lam is not None:
                 lr = lam.take(rows)
-                sense |= (lr != 0.0).astype(np.intc) * _ACTIVE | (lr < 0.0).astype(np.intc) * _LOWER
+                sense[lr != 0.0] |= _ACTIVE
+                sense[lr < 0.0] |= _LOWER
             self._msense[:k] = sense
             self._mrho[:k], self._mw[:k] = self._rho.take(rows), self._wts.take(rows)
         if old > k:
@@ -197,15 +212,8 @@ class DaqpSolver(QpSolver):
             self._mb[0, k:old], self._mb[1, k:old], self._msense[k:old] = np.inf, -np.inf, 0
             self._mrho[k:old], self._mw[k:old] = 1e-6, 0.0
         self._rows, self._loaded = rows, k
-        if self._model is None:
-            self._model = daqp.Model()
-            self._model.settings = {"iter_limit": self.max_iter, "primal_tol": self.tol,
-                                    "eps_prox": 0.0}
-            flag, _ = self._model.setup(np.eye(n), self._linear_term(c), M, self._mb[0],
-                                        self._mb[1], self._msense)
-        else:
-            flag = self._model.update(f=self._linear_term(c), A=M, bupper=self._mb[0],
-                                      blower=self._mb[1], sense=self._msense)
+        flag = self._model.update(f=self._linear_term(c), A=M, bupper=self._mb[0],
+                                  blower=self._mb[1], sense=self._msense)
         if flag >= 0 and (k or old):
             self._model.soft_weights(rho_l=self._mrho, rho_u=self._mrho, w_l=self._mw, w_u=self._mw)
         return flag
