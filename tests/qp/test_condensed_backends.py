@@ -148,3 +148,21 @@ def test_daqp_reused_after_any_previous_qp_gives_the_fresh_solution(qps_and_refs
             sol = s.solve(second)
             assert sol.status == QpStatus.SOLVED, (i, j)
             assert_same(sol, ref)
+
+
+def test_daqp_warm_start_moves_only_on_a_new_control_step(qps_and_refs):
+    """advance() marks a new step (active set shifted); a further SQP pass of the same step
+    starts from the last active set as it is — the same QP is then re-solved in one round."""
+    qps, refs = qps_and_refs
+    for i in (5, 6):  # QPs with many active rows
+        s = make_solver("daqp", qps[i].dims, **OPTS["daqp"])
+        s.advance()
+        first = s.solve(qps[i])
+        same_step = s.solve(qps[i])
+        s.advance()
+        next_step = s.solve(qps[i])
+        for sol in (first, same_step, next_step):
+            assert sol.status == QpStatus.SOLVED
+            assert_same(sol, refs[i])
+        assert same_step.info["rounds"] == 1 and same_step.iterations <= 2
+        assert next_step.iterations > same_step.iterations

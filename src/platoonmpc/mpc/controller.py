@@ -74,6 +74,7 @@ class MpccController(RecedingHorizonController):
             self.xbar[-1, 3:6] += tight.gp_rows[-1, :3]
         xbar, ubar = self.xbar.copy(), self.ubar.copy()
         worst, qp_ms, build_ms, iters, sol = QpStatus.SOLVED, 0.0, 0.0, 0, None
+        self.solver.advance()  # a new control step: warm starts move one stage
         for k in range(cfg.sqp_passes):
             tb = time.perf_counter()
             frame = frame0 if k == 0 else ctx.reference.frame(xbar[:, 6])

@@ -39,6 +39,14 @@ class QpSolver(abc.ABC):
     def solve(self, qp: OcpQp) -> QpSolution:
         """Solve one QP; never raises on numerical trouble (status says so)."""
 
+    def advance(self) -> None:
+        """The next QP belongs to the next control step (receding horizon).
+
+        A back-end whose warm start moves by one stage does so on the first QP after this
+        call and keeps it on further QPs of the same step (SQP passes). Back-ends whose
+        ``advance`` is never called treat every QP as a new step. Default: nothing.
+        """
+
 
 BACKENDS = ("hpipm", "daqp", "osqp", "clarabel")
 

@@ -26,8 +26,9 @@ the screening, only the time. ``screen=False`` hands all rows to DAQP every time
 fixed row capacity, grown when needed; unused rows are zero with infinite bounds). Soft
 rows use DAQP's own soft constraints with per-row weights, which reproduce the exact
 penalty ``ρ1 σ + ½ ρ2 σ²`` of the sparse form (``w = ρ1``, ``rho = 1/ρ2``). Warm start: the
-active set of the previous solve, moved one stage earlier (receding horizon), is the
-initial working set; should DAQP reject it, the QP is solved again from a cold start, so
+active set of the previous solve, moved one stage earlier on the first QP of a control
+step (:meth:`~platoonmpc.qp.base.QpSolver.advance`; kept as is on further SQP passes), is
+the initial working set; should DAQP reject it, the QP is solved again from a cold start, so
 a warm start only ever changes the time.
 """
 
@@ -88,6 +89,12 @@ class DaqpSolver(QpSolver):
         self._nrow = 0  # rows n + m; 0 until the first QP
         self._source: CondensedQp | None = None  # the QP the row data were built for
         self.last_rounds = self.last_rows = 0
+        self._stepped = False  # advance() is in use: shift only on a step's first QP
+        self._new_step = True
+
+    def advance(self) -> None:
+        """See :meth:`QpSolver.advance`: the next warm start is moved one stage earlier."""
+        self._stepped = self._new_step = True
 
     def solve(self, qp: OcpQp) -> QpSolution:
         """Condense ``qp`` (NumPy) and solve it; see :class:`~platoonmpc.qp.base.QpSolver`."""
@@ -235,7 +242,9 @@ class DaqpSolver(QpSolver):
         b[:, self._zero] = self._unbounded
         np.add(b, self._tol, out=self._bt)
         warm = self.warm_start and self._lam is not None
-        lam = self._lam.take(self._shift) if warm else None
+        shift = self._new_step or not self._stepped
+        self._new_step = False
+        lam = (self._lam.take(self._shift) if shift else self._lam) if warm else None
         solver_s, iters, rounds, exitflag = 0.0, 0, 0, _NONCONVEX
         w = self._no_solution
         self._g_at = None
