@@ -66,3 +66,18 @@ def test_qp_replay_times_the_qps_with_a_solver_call():
     assert r["rows_median"] >= 1 and r["rounds_max"] >= 1
     assert 0.0 < r["solver_ms"]["median"] <= r["native_ms"]["median"]
     assert len(r["samples"]["native_ms"]) == 3 * r["qps"]
+
+
+def test_repeated_closed_loops_pool_their_steps():
+    one = bench_backend("daqp", "single-lap", duration_s=1.0)
+    two = bench_backend("daqp", "single-lap", duration_s=1.0, repeat=2)
+    assert two["repeat"] == 2 and len(two["step_ms_medians"]) == 2
+    assert len(two["samples"]["step_ms"]) == 2 * len(one["samples"]["step_ms"])
+    assert two["contouring_rms_m"] == one["contouring_rms_m"]  # deterministic loop
+
+
+def test_bench_repeat_out_of_range_is_a_clear_error(capsys):
+    with pytest.raises(SystemExit) as err:
+        main(["bench", "--repeat", "0"])
+    assert err.value.code == 2
+    assert "--repeat must be an integer in 1..20" in capsys.readouterr().err

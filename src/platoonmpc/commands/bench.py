@@ -3,6 +3,7 @@ and the closed-loop cost ratio RTI/NMPC, on single-lap and single-braking (READM
 
 from __future__ import annotations
 
+import argparse
 import json
 
 
@@ -11,12 +12,24 @@ def register(subparsers) -> None:
                               description=__doc__)
     p.add_argument("--json", action="store_true", help="print the results as JSON")
     p.add_argument("--quick", action="store_true", help="only the first 3 s of each scenario (smoke test)")
+    p.add_argument("--repeat", type=_repeat, default=1, metavar="N",
+                   help="run each RTI closed loop N times (1-20) and pool the steps (default 1)")
     p.set_defaults(func=main)
+
+
+def _repeat(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        n = 0
+    if not 1 <= n <= 20:
+        raise argparse.ArgumentTypeError(f"--repeat must be an integer in 1..20, got {text!r}")
+    return n
 
 
 def main(args) -> int:
     from ..sim.bench import format_table, run_bench
 
-    res = run_bench(quick=args.quick)
+    res = run_bench(quick=args.quick, repeat=args.repeat)
     print(json.dumps(res, indent=2) if args.json else format_table(res))
     return 0

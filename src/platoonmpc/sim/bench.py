@@ -123,27 +123,45 @@ def _quality(log: dict, ref, run) -> dict:
             "closed_loop_cost": closed_loop_cost(log, ref, run.controller.weights)}
 
 
-def bench_backend(backend: str, scenario: str, duration_s: float | None, gp: bool = False) -> dict:
+def bench_backend(backend: str, scenario: str, duration_s: float | None, gp: bool = False,
+                  repeat: int = 1) -> dict:
     """RTI closed loop of ``scenario`` with QP back-end ``backend`` (and the GP residual
-    model with its uncertainty layer if ``gp``); timing (incl. the GP's share) and quality."""
+    model with its uncertainty layer if ``gp``); timing (incl. the GP's share) and quality.
+
+    ``repeat`` runs the loop that many times, each with a fresh controller; timings pool the
+    steps of all repetitions (``step_ms_medians`` lists each one's median), quality is the
+    first run's (the loop is deterministic).
+    """
     changes = {"kind": "rti", "gp": {"enabled": gp},
                "qp": {"backend": backend, "max_iter": 1000 if backend == "osqp" else 200}}
     run, ref = _closed_loop(scenario, duration_s, changes)
-    ctrl = _Instrumented(make_controller(PAPER_CAR, run.controller))
-    log, counters = run_single(run, progress=False, controller=ctrl)
     sl = slice(WARMUP_STEPS, None)
-    out = {"scenario": scenario, **_quality(log, ref, run),
-           "step_ms": _stats(log["step_ms"][sl]), "qp_ms": _stats(log["qp_ms"][sl]),
-           "qp_solver_ms": _stats(np.array(ctrl.solver_ms)[sl]),
-           "qp_native_ms": _stats(np.array(ctrl.native_ms)[sl]),
-           "solver_calls_zero_fraction": float(np.mean(np.array(ctrl.rounds)[sl] == 0)),
-           "qp_solver_called_ms": _stats(np.array(ctrl.solver_ms)[sl][np.array(ctrl.rounds)[sl] > 0]),
-           "build_ms": _stats(log["build_ms"][sl]), "gp_ms": _stats(log["gp_ms"][sl]),
-           "qp_iter_median": float(np.median(log["qp_iter"][sl])),
+    keys = ("step_ms", "qp_ms", "gp_ms", "build_ms", "qp_iter")
+    pooled = {k: [] for k in (*keys, "qp_solver_ms", "qp_native_ms", "rounds")}
+    medians, first = [], None
+    for _ in range(max(1, int(repeat))):
+        ctrl = _Instrumented(make_controller(PAPER_CAR, run.controller))
+        log, counters = run_single(run, progress=False, controller=ctrl)
+        first = first or (log, counters)
+        for k in keys:
+            pooled[k].extend(log[k][sl].tolist())
+        for k, v in (("qp_solver_ms", ctrl.solver_ms), ("qp_native_ms", ctrl.native_ms),
+                     ("rounds", ctrl.rounds)):
+            pooled[k].extend(v[WARMUP_STEPS:])
+        medians.append(float(np.median(log["step_ms"][sl])))
+    log, counters = first
+    a = {k: np.array(v, float) for k, v in pooled.items()}
+    out = {"scenario": scenario, **_quality(log, ref, run), "repeat": len(medians),
+           "step_ms_medians": medians,
+           "step_ms": _stats(a["step_ms"]), "qp_ms": _stats(a["qp_ms"]),
+           "qp_solver_ms": _stats(a["qp_solver_ms"]), "qp_native_ms": _stats(a["qp_native_ms"]),
+           "solver_calls_zero_fraction": float(np.mean(a["rounds"] == 0)),
+           "qp_solver_called_ms": _stats(a["qp_solver_ms"][a["rounds"] > 0]),
+           "build_ms": _stats(a["build_ms"]), "gp_ms": _stats(a["gp_ms"]),
+           "qp_iter_median": float(np.median(a["qp_iter"])),
            "qp_failures": int(counters.get("qp_failures", 0)),
-           "samples": {k: log[k][sl].tolist() for k in ("step_ms", "qp_ms", "gp_ms")}}
-    out["samples"]["qp_solver_ms"] = ctrl.solver_ms[WARMUP_STEPS:]
-    out["samples"]["qp_native_ms"] = ctrl.native_ms[WARMUP_STEPS:]
+           "samples": {k: pooled[k] for k in ("step_ms", "qp_ms", "gp_ms", "qp_solver_ms",
+                                              "qp_native_ms")}}
     return out
 
 
@@ -208,17 +226,19 @@ def _pooled(runs: list[dict], key: str) -> dict:
     return _stats(np.concatenate([np.asarray(r["samples"][key], float) for r in runs]))
 
 
-def run_bench(quick: bool = False, backends=BACKENDS, scenarios=SCENARIOS) -> dict:
+def run_bench(quick: bool = False, backends=BACKENDS, scenarios=SCENARIOS,
+              repeat: int = 1) -> dict:
     """Every back-end and the NMPC on every scenario (``quick``: the first 3 s of each).
 
     Top-level per-back-end and NMPC timings pool the steps of all scenarios; the cost
-    ratio is per scenario and ``worst`` (largest).
+    ratio is per scenario and ``worst`` (largest). ``repeat``: RTI closed loops per
+    back-end and scenario (:func:`bench_backend`); the NMPC baseline runs once.
     """
     duration = QUICK_DURATION_S if quick else None
     per = {}
     for sc in scenarios:
-        rti = {b: bench_backend(b, sc, duration) for b in backends}
-        rti[GP_ROW] = bench_backend(RTI_REFERENCE, sc, duration, gp=True)
+        rti = {b: bench_backend(b, sc, duration, repeat=repeat) for b in backends}
+        rti[GP_ROW] = bench_backend(RTI_REFERENCE, sc, duration, gp=True, repeat=repeat)
         nm = bench_nmpc(sc, duration)
         ref = rti.get(RTI_REFERENCE, next(iter(rti.values())))
         per[sc] = {"backends": rti, "nmpc": nm, "qp_replay": bench_qp_replay(sc, duration),
@@ -253,8 +273,9 @@ def run_bench(quick: bool = False, backends=BACKENDS, scenarios=SCENARIOS) -> di
             "rti_vs_nmpc_cost_ratio": ratios,
             "speedup_vs_nmpc": min(r["speedup_vs_nmpc"] for r in per.values()),
             "scenarios": per,
+            "repeat": int(repeat),
             "note": f"{span}; RTI = {RTI_REFERENCE}; wall times on this machine, first "
-                    f"{WARMUP_STEPS} steps dropped"}
+                    f"{WARMUP_STEPS} steps dropped; RTI loops run {int(repeat)}x"}
 
 
 def _ms(d: dict) -> str:
@@ -280,6 +301,11 @@ def format_table(res: dict) -> str:
                      f"{n['closed_loop_cost']:.6g}")
         lines.append(f"  RTI/NMPC cost ratio {r['rti_vs_nmpc_cost_ratio']:.4f}, NMPC/RTI step "
                      f"time {r['speedup_vs_nmpc']:.1f}x")
+        reps = {name: b["step_ms_medians"] for name, b in r["backends"].items()
+                if len(b.get("step_ms_medians", [])) > 1}
+        if reps:
+            lines.append("  step median per run: " + "; ".join(
+                f"{name} " + " ".join(f"{m:.3f}" for m in v) for name, v in reps.items()))
         q = r["qp_replay"]
         lines.append(f"  QP replay ({RTI_REFERENCE}, {q['qps']} QPs with a solver call, {q['reps']} "
                      f"cold solves each, median {q['rows_median']} working rows): numerical part "
