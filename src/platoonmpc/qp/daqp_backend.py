@@ -39,6 +39,7 @@ import time
 import daqp
 import numpy as np
 from scipy.linalg import lapack
+from threadpoolctl import threadpool_info
 
 from .base import QpSolver
 from .condensed import CondensedQp, bounded_states, condense
@@ -91,6 +92,11 @@ class DaqpSolver(QpSolver):
         self.last_rounds = self.last_rows = 0
         self._stepped = False  # advance() is in use: shift only on a step's first QP
         self._new_step = True
+        # one multi-right-hand-side triangular solve for the working rows only when BLAS
+        # runs one thread (a controller's default, ``MpccConfig.blas_threads``): threaded,
+        # OpenBLAS's solve stalled for milliseconds on a busy 2-core machine
+        self._multi_rhs = all(i["num_threads"] == 1 for i in threadpool_info()
+                              if i["user_api"] == "blas")
 
     def advance(self) -> None:
         """See :meth:`QpSolver.advance`: the next warm start is moved one stage earlier."""
@@ -145,6 +151,7 @@ class DaqpSolver(QpSolver):
         self._mrho, self._mw = np.full(k, 1e-6), np.zeros(k)
         self._rows = np.zeros(0, dtype=int)  # rows of the last solution's working set
         self._loaded = 0                      # rows written into the model's arrays
+        self._loaded_rows = self._rows
         # set up now (≈ 0.3 ms: allocation), not at the first step that needs a solver call
         self._model = daqp.Model()
         self._model.settings = {"iter_limit": self.max_iter, "primal_tol": self.tol,
@@ -179,8 +186,9 @@ class DaqpSolver(QpSolver):
         """``w = C⁻ᵀ z``."""
         return lapack.dtrtrs(self._C, z, lower=1, trans=1)[0]
 
-    def _violated(self, c: CondensedQp, w: np.ndarray) -> np.ndarray:
-        """Indices of rows (inputs first, then ``A``) violated by more than ``tol`` at ``w``."""
+    def _violated(self, c: CondensedQp, w: np.ndarray, skip: np.ndarray | None = None) -> np.ndarray:
+        """Indices of rows (inputs first, then ``A``) violated by more than ``tol`` at ``w``,
+        except the rows ``skip``."""
         g, bt, hit, low = self._g, self._bt, self._hit, self._low
         self._g_at = w
         g[:c.n] = w
@@ -188,6 +196,8 @@ class DaqpSolver(QpSolver):
         np.greater(g, bt[0], out=hit)
         np.less(g, bt[1], out=low)
         hit |= low
+        if skip is not None:
+            hit[skip] = False
         return np.flatnonzero(hit)
 
     def _load(self, c: CondensedQp, rows: np.ndarray, lam: np.ndarray | None) -> int:
@@ -199,13 +209,17 @@ class DaqpSolver(QpSolver):
         if k > self._cap:
             self._capacity(c, 2 * k)
         M, old = self._M, self._loaded  # rows in the model now (the rest are zero)
+        same = k == old and np.array_equal(rows, self._loaded_rows)  # weights unchanged
         if k:
             nb = int(np.searchsorted(rows, n))  # input rows first (indices sorted)
             a = np.zeros((k, n))
             a[np.arange(nb), rows[:nb]] = 1.0
             a[nb:] = c.A.take(rows[nb:] - n, axis=0)
-            for i in range(k):  # rows a C⁻ᵀ, one vector solve each: OpenBLAS threads its
-                M[i] = lapack.dtrtrs(self._C, a[i], lower=1)[0]  # multi-RHS solve (ms stalls)
+            if self._multi_rhs and k > 2:  # rows a C⁻ᵀ in one solve
+                M[:k] = lapack.dtrtrs(self._C, a.T, lower=1)[0].T
+            else:  # one vector solve per row: a threaded OpenBLAS stalls (ms) on multi-RHS
+                for i in range(k):
+                    M[i] = lapack.dtrtrs(self._C, a[i], lower=1)[0]
             self._mb[:, :k] = self._b[:, rows]
             sense = self._soft.take(rows)
             if lam is not None:
@@ -218,10 +232,10 @@ class DaqpSolver(QpSolver):
             M[k:old] = 0.0
             self._mb[0, k:old], self._mb[1, k:old], self._msense[k:old] = np.inf, -np.inf, 0
             self._mrho[k:old], self._mw[k:old] = 1e-6, 0.0
-        self._rows, self._loaded = rows, k
+        self._rows, self._loaded, self._loaded_rows = rows, k, rows
         flag = self._model.update(f=self._linear_term(c), A=M, bupper=self._mb[0],
                                   blower=self._mb[1], sense=self._msense)
-        if flag >= 0 and (k or old):
+        if flag >= 0 and (k or old) and not same:
             self._model.soft_weights(rho_l=self._mrho, rho_u=self._mrho, w_l=self._mw, w_u=self._mw)
         return flag
 
@@ -284,7 +298,7 @@ class DaqpSolver(QpSolver):
                     w = self._primal(z)
                 if exitflag <= 0 or rows.size == self._nrow:
                     break
-                new = np.setdiff1d(self._violated(c, w), rows, assume_unique=True)
+                new = self._violated(c, w, skip=rows)
                 if new.size == 0:
                     break
                 rows = np.arange(self._nrow) if rounds >= self.max_rounds else np.union1d(rows, new)
