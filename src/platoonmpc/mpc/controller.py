@@ -61,7 +61,7 @@ class MpccController(RecedingHorizonController):
                                   max_iter=cfg.qp.max_iter)
         # condensed back-ends get their QP straight from compiled code (fast path)
         self.condenser = CondensedBuilder(self.problem) if self.solver.condensed else None
-        self.last_qp = None
+        self.last_qp = self.last_solution = None  # the step's last QP and its solution
 
     def step(self, state6: np.ndarray, t: float, ctx: Context) -> StepResult:
         """One control step from the measured plant state ``[X, Y, φ, v_x, v_y, ω]``."""
@@ -97,7 +97,7 @@ class MpccController(RecedingHorizonController):
             dxi, ddw = self.problem.unscale(sol.x, sol.u)
             xbar[:, :NX] += dxi[:, :NX]
             ubar += dxi[1:, NX:]
-        self.last_qp = qp
+        self.last_qp, self.last_solution = qp, sol
         u = slack = None
         if worst == QpStatus.SOLVED and self._admissible(ubar[0]):
             self.xbar, self.ubar = xbar, ubar
