@@ -48,7 +48,7 @@ from .ocp import OcpDims, OcpQp, QpSolution, QpStatus
 _SOFT, _ACTIVE, _LOWER = 8, 1, 2
 _ITERLIMIT = -4
 _NONCONVEX = -5  # DAQP_EXIT_NONCONVEX: H not positive definite
-_MIN_CAPACITY = 64
+_MIN_CAPACITY = 32
 
 
 class DaqpSolver(QpSolver):
