@@ -13,13 +13,23 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import pkgutil
 import re
 import sys
 
 from . import __version__
 from .errors import PlatoonMPCError
 
-COMMAND_MODULES = ("road", "run", "gp", "bench")
+_FIRST = ("road", "run", "gp", "bench")  # the order of the help text; the rest follow by name
+
+
+def command_modules() -> tuple[str, ...]:
+    """Every module of :mod:`platoonmpc.commands` (one per command)."""
+    from . import commands
+
+    found = sorted(m.name for m in pkgutil.iter_modules(commands.__path__)
+                   if not m.name.startswith("_"))
+    return tuple(n for n in _FIRST if n in found) + tuple(n for n in found if n not in _FIRST)
 
 _ROLE = re.compile(r":(?:[a-z]+:)?[a-z]+:`~?(?:[^`<]*<)?([^`>]+)>?`")
 
@@ -54,7 +64,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"platoonmpc {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
-    for name in COMMAND_MODULES:
+    for name in command_modules():
         importlib.import_module(f"platoonmpc.commands.{name}").register(sub)
     return parser
 
