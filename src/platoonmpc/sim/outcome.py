@@ -18,7 +18,7 @@ from .platoon_metrics import collision_events, platoon_metrics
 from .scenario import RunConfig
 from .simulator import SimResult
 
-__all__ = ["run_metrics", "cars_in_lane", "regime_metrics", "speed_overshoot"]
+__all__ = ["run_metrics", "cars_in_lane", "nan_commands", "regime_metrics", "speed_overshoot"]
 
 
 def cars_in_lane(logs: list[dict], bodies, lane_reference) -> int:
@@ -32,6 +32,12 @@ def cars_in_lane(logs: list[dict], bodies, lane_reference) -> int:
     return count
 
 
+def nan_commands(logs: list[dict]) -> int:
+    """Steps × cars whose applied command (``D`` or ``delta``) is not finite."""
+    return int(sum(np.count_nonzero(~(np.isfinite(lg["D"]) & np.isfinite(lg["delta"])))
+                   for lg in logs))
+
+
 def run_metrics(result: SimResult, run: RunConfig) -> dict:
     """The metrics of a finished run (keys documented in the README, ``platoonmpc run``)."""
     sc, cfg = run.scenario, run.controller
@@ -42,7 +48,8 @@ def run_metrics(result: SimResult, run: RunConfig) -> dict:
     rtf = result.sim_s / result.wall_s if result.wall_s > 0 else None
     est = estimation_errors(result.logs) if sc.sensing is not None else None
     if sc.platoon is None:
-        return dict(per_car[0], cars=1, realtime_factor=rtf, estimation_error=est)
+        return dict(per_car[0], cars=1, realtime_factor=rtf, estimation_error=est,
+                    nan_commands=nan_commands(result.logs))
     bodies = [(c.params.length_m, c.params.width_m) for c in result.cars]
     out = platoon_metrics(result.logs, bodies, sc.platoon.d0_m, cfg.limits.d_safe_m, cfg.Ts)
     steps = np.concatenate([lg["step_ms"] for lg in result.logs])
@@ -51,6 +58,7 @@ def run_metrics(result: SimResult, run: RunConfig) -> dict:
         contouring_rms_m=max(m["contouring_rms_m"] for m in per_car),
         lane_violations=sum(m["lane_violations"] for m in per_car),
         friction_violations=sum(m["friction_violations"] for m in per_car),
+        nan_commands=nan_commands(result.logs),
         qp_failures=sum(m["qp_failures"] for m in per_car),
         fallback_shifted=sum(m["fallback_shifted"] for m in per_car),
         fallback_brake=sum(m["fallback_brake"] for m in per_car),
