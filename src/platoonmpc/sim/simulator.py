@@ -11,6 +11,11 @@ the clock and the log. One step k at t_k = k T_s (PLATOON-DESIGN.md, "Time"):
 So a car at step k sees messages of step k − 1 or older, never of step k: the order in
 which the cars are computed cannot change the result (``order`` permutes it to show
 this), and a networked lockstep run can reproduce this one exactly.
+
+The pieces are shared with the networked mode (:mod:`platoonmpc.net`), so there is one
+loop's logic: :class:`World` (plants, sensors, radars on the true scene, lane change,
+log), :func:`build_car` (one car as an agent) and :class:`StepRecord` (what the world
+needs of a car step: its command and its side of the log row).
 """
 
 from __future__ import annotations
@@ -18,6 +23,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 from tqdm import tqdm
@@ -43,9 +49,12 @@ SERIES = ("t", "X", "Y", "phi", "vx", "vy", "omega", "D", "delta", "v_theta", "s
           "s_ref", "v_ref", "slack_max", "qp_status", "fallback", "qp_iter", "qp_ms", "build_ms",
           "step_ms", "gp_ms", "tight_lane_max_m", "tight_gap_max_m", "s_front", "sigma_front",
           "heard", "regime", "gap_ref", "est_err_pos_m", "est_err_psi_rad", "est_err_vx_mps", "est_ms")
+TIMING_KEYS = ("qp_iter", "qp_ms", "build_ms", "step_ms", "gp_ms")
+"""The controller timings a log row keeps (``StepResult.timings``)."""
 _FALLBACK = {"": 0, "shifted": 1, "brake": 2}
 
-__all__ = ["SERIES", "SimResult", "simulate", "make_plant", "make_controller"]
+__all__ = ["SERIES", "SimResult", "StepRecord", "World", "build_car", "build_road", "simulate",
+           "make_plant", "make_controller"]
 
 
 def make_controller(params, cfg):
@@ -65,7 +74,9 @@ class SimResult:
     counters : list of dict
         Each car's controller counters, with ``messages_received`` / ``messages_rejected``.
     cars : list of Car
-        The agents (their controllers, parameters).
+        The agents (their controllers, parameters); from a networked run, their summaries
+        (:class:`platoonmpc.net.world.RemoteCar`: ``id``, ``params``, ``Ts``,
+        ``checker.rejected``).
     reference : Centerline
         The common reference at the end (the lane-change path after a lane change).
     wall_s, cpu_s : float
@@ -95,53 +106,80 @@ class SimResult:
         return float(self.logs[0]["t"].size * self.cars[0].Ts)
 
 
-def _setup(run: RunConfig, controllers, plants):
-    """The road, the cars at their start positions and their plants."""
-    sc, cfg = run.scenario, run.controller
+def build_road(run: RunConfig):
+    """The road, the lane's reference path and the V2V graph of a run.
+
+    Raises
+    ------
+    ConfigError
+        The platoon does not fit on the lane (checked before any controller is built).
+    """
+    sc = run.scenario
     n = sc.n_cars
     road = load_road(sc.road)
     ref = road.lane_reference(sc.lane)
     pl = sc.platoon
-    d0 = pl.d0_m if pl is not None else 0.0
     graph = make_graph(pl.graph if pl is not None else GraphConfig(), n)
     gap = pl.start_gap if pl is not None else 0.0
     front = sc.s_start + (n - 1) * gap
-    if front >= ref.length - sc.s_end_margin:  # checked before any controller is built
+    if front >= ref.length - sc.s_end_margin:
         raise ConfigError(f"scenario.platoon.cars: {n} cars {gap:g} m apart from s_start = "
                           f"{sc.s_start:g} m put the leader at {front:.0f} m, beyond the end "
                           f"of lane {sc.lane} ({ref.length - sc.s_end_margin:.0f} m usable)")
-    if controllers is not None and len(controllers) != n:
-        raise ValueError(f"controllers: expected {n}, got {len(controllers)}")
-    disturbance = None if sc.disturbance is None or sc.disturbance.calm else \
-        sc.disturbance.on_road(road)
-    cars, plant_list = [], []
-    for i in range(n):
-        spec = pl.car(i) if pl is not None else None
-        vehicle = spec.vehicle if spec is not None else PAPER_CAR
-        cfg_i = cfg if spec is None or spec.gp_model is None else cfg.replace(
-            gp={"model": spec.gp_model})
-        ctrl = controllers[i] if controllers is not None else make_controller(vehicle, cfg_i)
-        estimator = None if sc.sensing is None else StateEstimator(vehicle, cfg.Ts,
-                                                                     sensor_cfg=sc.sensing)
-        opts = {} if pl is None else dict(
-            tail_speed_std_mps=pl.tail_speed_std_mps, supervisor=pl.supervisor,
-            plausibility=pl.plausibility, predecessor_filter=pl.predecessor_filter,
-            radar=pl.radar, spoof=None if spec.spoof is None else Spoof(spec.spoof.t_s,
-                                                                          spec.spoof.ahead_m))
-        car = Car(i, vehicle, ctrl, ref, weights=graph.W[i], predecessor=graph.predecessor(i),
-                  d0=d0, profile=sc.speed if i == 0 else None, estimator=estimator, **opts)
-        cars.append(car)
-        if plants is not None:
-            plant = plants[i]
-        else:
-            seed = sc.seed if i == 0 else np.random.default_rng([sc.seed, i])
-            pp = spec.plant if spec is not None else None
-            if pl is not None and pl.spread is not None:  # this car's own draw
-                pp = pl.spread.apply(pp or PlantParams(),
-                                     np.random.default_rng([sc.seed, i, 31]))
-            plant = make_plant(sc.plant, seed, pp, vehicle, disturbance, car=i)
-        plant_list.append(plant)
-    return road, ref, graph, cars, plant_list
+    return road, ref, graph
+
+
+def vehicle_of(run: RunConfig, i: int):
+    """Car ``i``'s nominal parameters (its body size, its controller's model)."""
+    pl = run.scenario.platoon
+    return pl.car(i).vehicle if pl is not None else PAPER_CAR
+
+
+def build_car(run: RunConfig, i: int, ref, graph, controller=None) -> Car:
+    """Car ``i`` as an agent: its controller (``controller`` or :func:`make_controller`),
+    its estimator (with sensing), supervisor and filters, on the reference ``ref``."""
+    sc, cfg = run.scenario, run.controller
+    pl = sc.platoon
+    spec = pl.car(i) if pl is not None else None
+    vehicle = vehicle_of(run, i)
+    cfg_i = cfg if spec is None or spec.gp_model is None else cfg.replace(
+        gp={"model": spec.gp_model})
+    ctrl = controller if controller is not None else make_controller(vehicle, cfg_i)
+    estimator = None if sc.sensing is None else StateEstimator(vehicle, cfg.Ts,
+                                                                 sensor_cfg=sc.sensing)
+    opts = {} if pl is None else dict(
+        tail_speed_std_mps=pl.tail_speed_std_mps, supervisor=pl.supervisor,
+        plausibility=pl.plausibility, predecessor_filter=pl.predecessor_filter,
+        radar=pl.radar, spoof=None if spec.spoof is None else Spoof(spec.spoof.t_s,
+                                                                      spec.spoof.ahead_m))
+    return Car(i, vehicle, ctrl, ref, weights=graph.W[i], predecessor=graph.predecessor(i),
+               d0=pl.d0_m if pl is not None else 0.0, profile=sc.speed if i == 0 else None,
+               estimator=estimator, **opts)
+
+
+def _plant(run: RunConfig, i: int, disturbance):
+    sc, pl = run.scenario, run.scenario.platoon
+    spec = pl.car(i) if pl is not None else None
+    seed = sc.seed if i == 0 else np.random.default_rng([sc.seed, i])
+    pp = spec.plant if spec is not None else None
+    if pl is not None and pl.spread is not None:  # this car's own draw
+        pp = pl.spread.apply(pp or PlantParams(), np.random.default_rng([sc.seed, i, 31]))
+    return make_plant(sc.plant, seed, pp, vehicle_of(run, i), disturbance, car=i)
+
+
+def _setup(run: RunConfig, controllers, plants, horizon_logs: bool = False):
+    """The road, the cars and their plants at the start (the pieces :func:`simulate` runs)."""
+    world, cars = _build(run, controllers, plants, horizon_logs)
+    return world.road, world.ref, world.graph, cars, world.plants
+
+
+def _build(run: RunConfig, controllers, plants, horizon_logs: bool):
+    world = World(run, plants, horizon_logs=horizon_logs)
+    if controllers is not None and len(controllers) != world.n:
+        raise ValueError(f"controllers: expected {world.n}, got {len(controllers)}")
+    cars = [build_car(run, i, world.ref, world.graph,
+                      None if controllers is None else controllers[i]) for i in range(world.n)]
+    return world, cars
 
 
 def simulate(run: RunConfig, *, progress: bool = True, controllers=None, plants=None,
@@ -183,101 +221,241 @@ def simulate(run: RunConfig, *, progress: bool = True, controllers=None, plants=
 
 def _simulate(run: RunConfig, *, progress, controllers, plants, channel, order,
               horizon_logs) -> SimResult:
-    sc, cfg = run.scenario, run.controller
-    road, ref, graph, cars, plants = _setup(run, controllers, plants)
-    n, Ts = len(cars), cfg.Ts
+    world, cars = _build(run, controllers, plants, horizon_logs)
+    n, Ts = world.n, world.Ts
     order = list(range(n)) if order is None else [int(i) for i in order]
     if sorted(order) != list(range(n)):
         raise ValueError(f"order must be a permutation of 0..{n - 1}, got {order}")
-    channel = channel if channel is not None else make_channel(sc.v2v, sc.seed)
-    gap = sc.platoon.start_gap if sc.platoon is not None else 0.0
-    steps = int(round(sc.duration_s / Ts))
-    fr = ref.frame(np.array([sc.s_start + (n - 1 - i) * gap for i in range(n)]))
-    v0 = sc.speed.v0
-    for i in range(n):
-        xy0 = fr.xy[i] + sc.offset_m * fr.normal[i]
-        plants[i].reset([xy0[0], xy0[1], fr.heading[i], v0, 0.0, 0.0])
-    radars = _radars(run, cars)
-    sensors = [None if sc.sensing is None else
-               Sensors(sc.sensing, np.random.SeedSequence([sc.seed, i, 11])) for i in range(n)]
-    _positions(channel, -Ts, [p.state for p in plants])
+    channel = channel if channel is not None else make_channel(run.scenario.v2v, run.scenario.seed)
+    graph = world.graph
+    positions(channel, -Ts, world.states())
     for i, car in enumerate(cars):  # the plans exchanged one period before the start
-        msg = car.start(0.0, plants[i].state, s0=float(fr.s[i]))
-        channel.send(-Ts, i, graph.receivers_of(i), msg)
-    logs = [{k: np.full(steps, np.nan) for k in SERIES} for _ in range(n)]
-    hlogs: list[dict] = [{} for _ in range(n)] if horizon_logs else []
-    lc, lc_s = sc.lane_change, None
-    done, stopped = 0, False
-    bar = tqdm(total=steps, desc=sc.name, unit="step", leave=False,
+        channel.send(-Ts, i, graph.receivers_of(i), car.start(0.0, world.states()[i],
+                                                              s0=world.start_s(i)))
+    stopped = False
+    bar = tqdm(total=world.steps, desc=run.scenario.name, unit="step", leave=False,
                disable=callable(progress) or not progress)
     t_wall, t_cpu = time.perf_counter(), time.process_time()
     with step_boundary() as stop:
-        for k in range(steps):
+        for k in range(world.steps):
             if stop():
                 stopped = True
                 break
             t = k * Ts
-            if lc is not None and lc_s is None and t + 1e-9 >= lc.t_s:
-                lc_s = float(logs[0]["s"][k - 1] if k else fr.s[0]) + lc.lead_m
-                ref = road.lane_change_reference(sc.lane, lc.lane_to, lc_s, lc.length_m)
+            ref = world.lane_change(k)
+            if ref is not None:
                 for car in cars:
                     car.set_reference(ref)  # the upper layer's new path, for every car at once
-            states = [plants[i].state for i in range(n)]
+            states, returns, meas = world.observe(k)
             inboxes = [channel.receive(t, i) for i in range(n)]
-            returns = _radar_returns(radars, states, cars)
-            _positions(channel, t, states)
-            meas = [None if sn is None else sn.measure(t, states[i]) for i, sn in enumerate(sensors)]
+            positions(channel, t, states)
             outs = [None] * n
             for i in order:
                 outs[i] = cars[i].step(t, states[i], inboxes[i], returns[i], meas[i])
             for i in range(n):
                 if outs[i].message is not None:
                     channel.send(t, i, graph.receivers_of(i), outs[i].message)
-                plants[i].step(outs[i].command, Ts)
-                _log_row(logs[i], k, t, states[i], outs[i], cars[i].reference)
-                if hlogs and outs[i].result.lane_margin is not None:
-                    res = outs[i].result
-                    for key, val in (("t", t), ("lane_margin_m", res.lane_margin),
-                                     ("gap_margin_m", res.gap_margin)):
-                        hlogs[i].setdefault(key, []).append(val)
-            done = k + 1
+            at_end = world.advance(k, [StepRecord.of(o) for o in outs])
             bar.update()
             if callable(progress):
-                progress(done, steps)
-            if outs[0].result.s0 >= ref.length - sc.s_end_margin:
+                progress(world.done, world.steps)
+            if at_end:
                 break
     wall, cpu = time.perf_counter() - t_wall, time.process_time() - t_cpu
     bar.close()
-    m = done
-    logs = [{key: val[:m] for key, val in lg.items()} for lg in logs]
-    hlogs = [{key: np.array(val) for key, val in h.items()} for h in hlogs]
     counters = [dict(c.controller.counters, messages_received=c.messages_received,
                      messages_rejected=c.messages_rejected,
                      broadcasts_skipped=c.broadcasts_skipped) for c in cars]
     transitions = sorted((tr.as_dict() for c in cars for tr in c.supervisor.transitions),
                          key=lambda d: (d["t"], d["car"]))
     stats = channel.stats() if hasattr(channel, "stats") else {}
-    result = SimResult(logs=logs, counters=counters, cars=cars, reference=ref, wall_s=wall, cpu_s=cpu,
-                       lane_change_s=lc_s, interrupted=stopped, horizon_logs=hlogs,
-                       transitions=transitions, channel_stats=stats)
+    result = world.result(cars, counters, transitions, stats, wall, cpu, stopped)
     if stopped:
-        raise Interrupted(result if m else None)
+        raise Interrupted(result if world.done else None)
     return result
 
 
-def _radars(run: RunConfig, cars) -> list:
-    """One seeded radar per follower (the leader has no one to follow)."""
-    pl = run.scenario.platoon
-    if pl is None:
-        return [None] * len(cars)
-    return [None if c.predecessor is None else
-            Radar(pl.radar, seed=np.random.SeedSequence([run.scenario.seed, c.id, 77]),
-                  ego_length_m=c.params.length_m) for c in cars]
+class StepRecord(NamedTuple):
+    """What the world needs of one car step (:class:`~platoonmpc.platoon.car.CarStep`):
+    the command for the plant and the car's side of its log row, as plain numbers (the
+    networked mode sends it as bytes, :mod:`platoonmpc.net.wire`).
+
+    ``u`` is ``[D, δ, v_θ]``; ``timings`` holds :data:`TIMING_KEYS`; ``x_hat`` the state
+    estimate (None with ideal sensing); ``lane_margin`` / ``gap_margin`` the GP margins
+    over the horizon (None with the GP off); ``broadcast`` whether a message was sent.
+    """
+
+    command: np.ndarray
+    u: np.ndarray
+    s0: float
+    e_c: float
+    e_l: float
+    s_ref: float
+    v_ref: float
+    slack_max: float
+    qp_status: int
+    fallback: int
+    tight_lane_max_m: float
+    tight_gap_max_m: float
+    front_s: float
+    front_sigma: float
+    heard: int
+    regime: int
+    gap: float
+    est_ms: float
+    timings: dict
+    x_hat: np.ndarray | None = None
+    lane_margin: np.ndarray | None = None
+    gap_margin: np.ndarray | None = None
+    broadcast: bool = True
+
+    @classmethod
+    def of(cls, out) -> "StepRecord":
+        """The record of a car step."""
+        res = out.result
+        gp_on = res.lane_margin is not None
+        return cls(command=np.asarray(out.command, float), u=np.asarray(res.u, float),
+                   s0=res.s0, e_c=res.e_c, e_l=res.e_l, s_ref=out.s_ref, v_ref=out.v_ref,
+                   slack_max=res.slack_max, qp_status=int(res.qp_status),
+                   fallback=_FALLBACK[res.fallback],
+                   tight_lane_max_m=float(res.lane_margin.max()) if gp_on else 0.0,
+                   tight_gap_max_m=float(res.gap_margin.max()) if gp_on else 0.0,
+                   front_s=out.front_s, front_sigma=out.front_sigma,
+                   heard=out.neighbours_heard, regime=int(out.regime), gap=out.gap,
+                   est_ms=out.est_ms, timings={k: res.timings[k] for k in TIMING_KEYS},
+                   x_hat=out.x_hat, lane_margin=res.lane_margin, gap_margin=res.gap_margin,
+                   broadcast=out.message is not None)
 
 
-def _radar_returns(radars, states, cars) -> list:
-    """Each follower's radar on the true scene (the world's knowledge, not the car's):
-    the cars within the radar's reach are its candidate targets."""
+class World:
+    """The world's side of the loop: the plants, the sensors and radars on the true scene,
+    the lane change of the upper layer and the log (everything but the cars and the
+    channel). The in-process loop and the networked world process
+    (:mod:`platoonmpc.net.world`) both run it.
+
+    Parameters
+    ----------
+    run : RunConfig
+    plants : list, optional
+        One per car, replacing the scenario's (anything with the Plant protocol).
+    horizon_logs : bool
+        Keep each car's GP margins over the horizon.
+    """
+
+    def __init__(self, run: RunConfig, plants=None, *, horizon_logs: bool = False):
+        self.run = run
+        sc, pl = run.scenario, run.scenario.platoon
+        self.road, self.ref, self.graph = build_road(run)
+        n = self.n = sc.n_cars
+        self.Ts = run.controller.Ts
+        if plants is not None and len(plants) != n:
+            raise ValueError(f"plants: expected {n}, got {len(plants)}")
+        disturbance = None if sc.disturbance is None or sc.disturbance.calm else \
+            sc.disturbance.on_road(self.road)
+        self.plants = list(plants) if plants is not None else \
+            [_plant(run, i, disturbance) for i in range(n)]
+        gap = pl.start_gap if pl is not None else 0.0
+        fr = self._frame = self.ref.frame(np.array([sc.s_start + (n - 1 - i) * gap
+                                                    for i in range(n)]))
+        for i in range(n):
+            xy0 = fr.xy[i] + sc.offset_m * fr.normal[i]
+            self.plants[i].reset([xy0[0], xy0[1], fr.heading[i], sc.speed.v0, 0.0, 0.0])
+        self.vehicles = [vehicle_of(run, i) for i in range(n)]
+        self.radars = [None if pl is None or self.graph.predecessor(i) is None else
+                       Radar(pl.radar, seed=np.random.SeedSequence([sc.seed, i, 77]),
+                             ego_length_m=self.vehicles[i].length_m) for i in range(n)]
+        self.sensors = [None if sc.sensing is None else
+                        Sensors(sc.sensing, np.random.SeedSequence([sc.seed, i, 11]))
+                        for i in range(n)]
+        self.steps = int(round(sc.duration_s / self.Ts))
+        self.logs = [{k: np.full(self.steps, np.nan) for k in SERIES} for _ in range(n)]
+        self.hlogs: list[dict] = [{} for _ in range(n)] if horizon_logs else []
+        self.lane_change_s: float | None = None
+        self.done = 0
+        self._states: list | None = None
+        self._last: list[StepRecord | None] = [None] * n
+
+    def states(self) -> list:
+        """The true states of the plants now."""
+        return [p.state for p in self.plants]
+
+    def start_s(self, i: int) -> float:
+        """Car ``i``'s progress at the start [m] (the leader's virtual point starts there)."""
+        return float(self._frame.s[i])
+
+    def lane_change(self, k: int):
+        """The new common reference if the lane change starts at step ``k``, else None."""
+        sc, t = self.run.scenario, k * self.Ts
+        lc = sc.lane_change
+        if lc is None or self.lane_change_s is not None or t + 1e-9 < lc.t_s:
+            return None
+        self.lane_change_s = float(self.logs[0]["s"][k - 1] if k else self._frame.s[0]) \
+            + lc.lead_m
+        self.ref = lane_change_reference(self.run, self.road, self.lane_change_s)
+        return self.ref
+
+    def observe(self, k: int):
+        """Step ``k``'s true states, each follower's radar return on the true scene (the
+        world's knowledge, not the car's) and each car's sensor reading (None: ideal)."""
+        t = k * self.Ts
+        states = self._states = self.states()
+        returns = radar_returns(self.radars, states, self.vehicles)
+        meas = [None if sn is None else sn.measure(t, states[i])
+                for i, sn in enumerate(self.sensors)]
+        return states, returns, meas
+
+    def advance(self, k: int, records: list) -> bool:
+        """Every plant from t_k to t_{k+1} under its car's command, and the log rows of
+        step ``k``. A car without a record (None: it missed its deadline) holds its last
+        command; its row repeats its last record's fields on its true state. Returns
+        whether the leader reached the end of the lane."""
+        t, states = k * self.Ts, self._states
+        for i in range(self.n):
+            rec = records[i] if records[i] is not None else self._held(i, k, states[i])
+            self._last[i] = rec
+            self.plants[i].step(rec.command, self.Ts)
+            _log_row(self.logs[i], k, t, states[i], rec, self.ref)
+            if self.hlogs and rec.lane_margin is not None:
+                for key, val in (("t", t), ("lane_margin_m", rec.lane_margin),
+                                 ("gap_margin_m", rec.gap_margin)):
+                    self.hlogs[i].setdefault(key, []).append(val)
+        self.done = k + 1
+        lead = records[0] if records[0] is not None else self._last[0]
+        return lead.s0 >= self.ref.length - self.run.scenario.s_end_margin
+
+    def _held(self, i: int, k: int, x) -> StepRecord:
+        prev = self._last[i]
+        guess = float(self.logs[i]["s"][k - 1]) if k else self.start_s(i)
+        s, e_c, e_l = self.ref.project_point(float(x[0]), float(x[1]), guess)
+        if prev is None:
+            return StepRecord(np.zeros(2), np.zeros(3), s, e_c, e_l, math.nan, math.nan,
+                              0.0, 0, 0, 0.0, 0.0, math.nan, math.nan, 0, 0, math.nan, 0.0,
+                              dict.fromkeys(TIMING_KEYS, 0.0), broadcast=False)
+        return prev._replace(s0=s, e_c=e_c, e_l=e_l, est_ms=0.0, x_hat=None,
+                             timings=dict.fromkeys(TIMING_KEYS, 0.0), lane_margin=None,
+                             gap_margin=None, broadcast=False)
+
+    def result(self, cars, counters, transitions, stats, wall, cpu, stopped) -> SimResult:
+        """The run so far as a :class:`SimResult` (the steps done)."""
+        m = self.done
+        logs = [{key: val[:m] for key, val in lg.items()} for lg in self.logs]
+        hlogs = [{key: np.array(val) for key, val in h.items()} for h in self.hlogs]
+        return SimResult(logs=logs, counters=counters, cars=cars, reference=self.ref,
+                         wall_s=wall, cpu_s=cpu, lane_change_s=self.lane_change_s,
+                         interrupted=stopped, horizon_logs=hlogs, transitions=transitions,
+                         channel_stats=stats)
+
+
+def lane_change_reference(run: RunConfig, road, s_start: float):
+    """The upper layer's lane-change path starting at progress ``s_start`` [m]."""
+    sc = run.scenario
+    lc = sc.lane_change
+    return road.lane_change_reference(sc.lane, lc.lane_to, s_start, lc.length_m)
+
+
+def radar_returns(radars, states, vehicles) -> list:
+    """Each follower's radar on the true scene: the cars within the radar's reach are its
+    candidate targets (``vehicles``: each car's body)."""
     if all(r is None for r in radars):
         return [None] * len(radars)
     xy = np.array([st[:2] for st in states])
@@ -288,38 +466,35 @@ def _radar_returns(radars, states, cars) -> list:
             continue
         d = np.hypot(*(xy - xy[i]).T)
         near = np.flatnonzero(d < r.cfg.range_max_m + 30.0)
-        targets = [Target(states[j], cars[j].params.length_m, cars[j].params.width_m)
+        targets = [Target(states[j], vehicles[j].length_m, vehicles[j].width_m)
                    for j in near if j != i]
         out.append(r.measure(states[i], targets))
     return out
 
 
-def _positions(channel, t: float, states) -> None:
-    """Tell a distance-aware channel where the cars are (their antennas, at the CoG)."""
+def positions(channel, t: float, states, cars=None) -> None:
+    """Tell a distance-aware channel where the cars are (their antennas, at the CoG);
+    ``cars``: the ids of ``states`` (default 0 … n−1)."""
     if hasattr(channel, "set_positions"):
-        channel.set_positions(t, {i: (float(st[0]), float(st[1])) for i, st in enumerate(states)})
+        ids = range(len(states)) if cars is None else cars
+        channel.set_positions(t, {i: (float(st[0]), float(st[1])) for i, st in zip(ids, states)})
 
 
-def _log_row(log: dict, k: int, t: float, x, out, reference) -> None:
+def _log_row(log: dict, k: int, t: float, x, rec: StepRecord, reference) -> None:
     """One step of a car's log, from the *true* state: with an estimator the controller's
     own progress and errors are those of its estimate, so they are projected anew."""
-    res = out.result
-    gp_on = res.lane_margin is not None
-    s_true, e_c, e_l, est = res.s0, res.e_c, res.e_l, (0.0, 0.0, 0.0)
-    if out.x_hat is not None:
-        s_true, e_c, e_l = reference.project_point(float(x[0]), float(x[1]), res.s0)
-        d = out.x_hat - np.asarray(x, float)
+    s_true, e_c, e_l, est = rec.s0, rec.e_c, rec.e_l, (0.0, 0.0, 0.0)
+    if rec.x_hat is not None:
+        s_true, e_c, e_l = reference.project_point(float(x[0]), float(x[1]), rec.s0)
+        d = rec.x_hat - np.asarray(x, float)
         est = (math.hypot(d[0], d[1]), math.remainder(d[2], 2 * math.pi), d[3])
-    row = dict(t=t, X=x[0], Y=x[1], phi=x[2], vx=x[3], vy=x[4], omega=x[5], D=res.u[0],
-               delta=res.u[1], v_theta=res.u[2], s=s_true, e_c=e_c, e_l=e_l,
+    row = dict(t=t, X=x[0], Y=x[1], phi=x[2], vx=x[3], vy=x[4], omega=x[5], D=rec.u[0],
+               delta=rec.u[1], v_theta=rec.u[2], s=s_true, e_c=e_c, e_l=e_l,
                est_err_pos_m=est[0], est_err_psi_rad=est[1], est_err_vx_mps=est[2],
-               est_ms=out.est_ms,
-               s_ref=out.s_ref, v_ref=out.v_ref, slack_max=res.slack_max,
-               qp_status=int(res.qp_status), fallback=_FALLBACK[res.fallback],
-               tight_lane_max_m=float(res.lane_margin.max()) if gp_on else 0.0,
-               tight_gap_max_m=float(res.gap_margin.max()) if gp_on else 0.0,
-               s_front=out.front_s, sigma_front=out.front_sigma, heard=out.neighbours_heard,
-               regime=int(out.regime), gap_ref=out.gap,
-               **res.timings)
+               est_ms=rec.est_ms, s_ref=rec.s_ref, v_ref=rec.v_ref, slack_max=rec.slack_max,
+               qp_status=rec.qp_status, fallback=rec.fallback,
+               tight_lane_max_m=rec.tight_lane_max_m, tight_gap_max_m=rec.tight_gap_max_m,
+               s_front=rec.front_s, sigma_front=rec.front_sigma, heard=rec.heard,
+               regime=rec.regime, gap_ref=rec.gap, **rec.timings)
     for key in SERIES:
         log[key][k] = row[key]
