@@ -13,6 +13,7 @@ from typing import Callable
 
 import numpy as np
 
+from ..errors import ConfigError
 from ..sim.output import OutputError, check_writable_parent, write_json, write_run_folder
 from . import ablations as ab
 from . import claims as cl
@@ -219,7 +220,7 @@ def _timing_html(runs: dict) -> str:
 def _ablation_sections(runs, tables, fig, rel) -> list:
     sec = []
     if (t := tables.get("gp")) is not None:
-        panels = [(f"gap 0–1 [m], {k}", [(f"GP {v}", runs[k + s].run.logs()[0]["t"],
+        panels = [(k, "gap 0–1 [m]", [(f"GP {v}", runs[k + s].run.logs()[0]["t"],
                                           _gap(runs[k + s].run.logs(), 1))
                                          for v, s in (("off", ""), ("on", "-gp"))])
                   for k in MAIN if k in runs and k + "-gp" in runs]
@@ -230,8 +231,8 @@ def _ablation_sections(runs, tables, fig, rel) -> list:
                     "</p>"))
     if (t := tables.get("nmpc")) is not None:
         a, b = (runs[f"speed-change-2cars-{k}"].run.logs() for k in ("rti", "nmpc"))
-        panels = [("gap 0–1 [m]", [("RTI", a[0]["t"], _gap(a, 1)), ("NMPC", b[0]["t"], _gap(b, 1))]),
-                  ("v_x car 1 [m/s]", [("RTI", a[1]["t"], a[1]["vx"]),
+        panels = [("", "gap 0–1 [m]", [("RTI", a[0]["t"], _gap(a, 1)), ("NMPC", b[0]["t"], _gap(b, 1))]),
+                  ("", "v_x car 1 [m/s]", [("RTI", a[1]["t"], a[1]["vx"]),
                                        ("NMPC", b[1]["t"], b[1]["vx"])])]
         p = compare_figure(panels, "RTI vs full NMPC", fig / "ablation_nmpc.png")
         diff = t.extra["difference"]
@@ -248,7 +249,7 @@ def _ablation_sections(runs, tables, fig, rel) -> list:
         have = [(n, runs[k].run) for n, k in names if k in runs]
         n = have[0][1].cars
         d0 = have[0][1].config.scenario.platoon.d0_m
-        panels = [(f"e_{i} = gap {i - 1}–{i} − d0 [m]",
+        panels = [(f"car {i}", f"spacing error e_{i} [m]",
                    [(nm, r.logs()[0]["t"], _gap(r.logs(), i) - d0) for nm, r in have])
                   for i in (1, n - 1)]
         p = compare_figure(panels, "spacing error of the first and last follower",
@@ -300,6 +301,8 @@ def write_report(out: str | Path, *, quick: bool = False, from_dir=None, campaig
 
     out = Path(out)
     check_report_dir(out, force)
+    if from_dir is not None and not Path(from_dir).is_dir():
+        raise ConfigError(f"--from {from_dir}: not a directory")
     if campaign_dir is not None:
         read_results(campaign_dir)  # a bad table fails before the runs
     t0 = time.perf_counter()

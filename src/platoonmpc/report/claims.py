@@ -141,22 +141,23 @@ def _reference_change(logs: Sequence[dict]) -> float | None:
 def spacing_oscillation_decays(logs: Sequence[dict], d0: float,
                                factor: float = DECAY_FACTOR) -> Claim:
     """Fig. 2: the followers' spacing-error envelope ``max_i |s_{i−1} − s_i − d0|`` over
-    the run's last third is at most ``factor`` × its peak after the leader's speed change
-    (the first change of the leader's ``v_ref``)."""
+    the run's last third is at most ``factor`` × its peak between the leader's speed
+    change (the first change of its ``v_ref``) and that last third (a growing oscillation
+    gives a ratio above 1)."""
     t = np.asarray(logs[0]["t"], float)
     base = dict(id="fig2-spacing-decays", figure="Fig. 2", paper=PAPER["fig2"], unit="-",
                 threshold=f"≤ {factor:g}",
                 claim=f"the spacing oscillation the leader's speed change causes decays: "
-                      f"max |e_i| over the run's last third ≤ {factor:g} × its peak after "
-                      f"the change (e_i = s_(i−1) − s_i − d0)")
+                      f"max |e_i| over the run's last third ≤ {factor:g} × its peak from "
+                      f"the change to there (e_i = s_(i−1) − s_i − d0)")
     t_step = _reference_change(logs) if len(logs) > 1 else None
     if t_step is None:
         return Claim(**base, measured=None, passed=False,
                      detail={"why": "no follower, or the leader's speed never changes"})
     e = np.abs(_gaps(logs) - d0)
-    after = t >= t_step
     late = t >= t[0] + (1 - LATE_FRACTION) * (t[-1] - t[0]) - 1e-9
-    peak = float(np.max(e[:, after]))
+    after = (t >= t_step) & ~late
+    peak = float(np.max(e[:, after])) if after.any() else 0.0
     detail = {"t_change_s": t_step, "peak_m": peak, "late_from_s": float(t[late][0]),
               "late_max_m": float(np.max(e[:, late])), "factor": factor}
     if t[late][0] <= t_step:
@@ -225,22 +226,25 @@ def lateral_transient_bounded(logs, baseline) -> Claim:
 def lateral_transient_decays(logs, baseline, factor: float = DECAY_FACTOR,
                              late_s: float = LATE_WINDOW_S) -> Claim:
     """Fig. 3: the transient decays after the manoeuvre: max |Δv_y| over the run's last
-    ``late_s`` seconds ≤ ``factor`` × its peak; the window must start ``late_s`` or more
-    after the last car's peak (else the run is too short to tell)."""
+    ``late_s`` seconds ≤ ``factor`` × its peak before them; the window must start
+    ``late_s`` or more after the last car's onset (else the run is too short to tell)."""
     t, dv = _lateral_transient(logs, baseline)
     base = dict(id="fig3-transient-decays", figure="Fig. 3", paper=PAPER["fig3-transient"],
                 unit="-", threshold=f"≤ {factor:g}",
                 claim=f"the transient decays after the manoeuvre: max |Δv_y| over the last "
-                      f"{late_s:g} s ≤ {factor:g} × its peak")
-    peak = float(dv.max())
+                      f"{late_s:g} s ≤ {factor:g} × its peak before them")
     late = t >= t[-1] - late_s + 1e-9
-    last_peak = float(max(t[np.argmax(row)] for row in dv))
+    peak = float(dv[:, ~late].max()) if (~late).any() else 0.0
     detail = {"peak_mps": peak, "late_max_mps": float(dv[:, late].max()), "factor": factor,
-              "late_from_s": float(t[late][0]), "last_car_peak_s": last_peak}
-    if peak < MIN_TRANSIENT_MPS:
+              "late_from_s": float(t[late][0])}
+    overall = float(dv.max())
+    if overall < MIN_TRANSIENT_MPS:
         return Claim(**base, measured=None, passed=False,
                      detail=dict(detail, why="no lateral transient: no lane change"))
-    if t[late][0] < last_peak + late_s:
+    # every car's own transient must have begun late_s or more before the window
+    last_onset = float(max(t[np.argmax(row >= ONSET_LEVEL * overall)] for row in dv))
+    detail["last_car_onset_s"] = last_onset
+    if t[late][0] < last_onset + late_s:
         return Claim(**base, measured=None, passed=False,
                      detail=dict(detail, why="the run ends too soon after the transient"))
     ratio = detail["late_max_mps"] / peak

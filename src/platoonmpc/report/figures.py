@@ -79,16 +79,20 @@ def lateral_transient_figure(logs, baseline, claims: dict[str, Claim], path: Pat
     return save(fig, path)
 
 
-def compare_figure(panels: Sequence[tuple[str, Sequence[tuple[str, np.ndarray, np.ndarray]]]],
+def compare_figure(panels: Sequence[tuple[str, str, Sequence[tuple[str, np.ndarray,
+                                                               np.ndarray]]]],
                    title: str, path: Path) -> Path:
-    """Panels of overlaid series: ``[(ylabel, [(label, t, y), ...]), ...]`` on one time
-    axis."""
+    """Panels of overlaid series on one time axis: ``[(heading, ylabel, [(label, t, y),
+    ...]), ...]`` (an empty heading: none); ``title`` above the first panel."""
     fig, axes = plt.subplots(len(panels), 1, sharex=True, squeeze=False,
                              figsize=(7.5, 2.6 * len(panels) + 0.4), layout="constrained")
-    for ax, (ylabel, series) in zip(axes[:, 0], panels):
+    for ax, (heading, ylabel, series) in zip(axes[:, 0], panels):
         for j, (label, t, y) in enumerate(series):
             ax.plot(t, y, lw=1.2, label=label, color=f"C{j}", ls=("-", "--", ":")[j % 3])
         ax.set_ylabel(ylabel); ax.grid(alpha=0.3)
+        if heading:
+            ax.text(0.01, 0.95, heading, transform=ax.transAxes, va="top", fontsize=8,
+                    bbox={"facecolor": "white", "alpha": 0.8, "lw": 0})
         ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
     axes[-1, 0].set_xlabel("t [s]")
     axes[0, 0].set_title(title, fontsize=10)

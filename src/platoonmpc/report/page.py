@@ -27,7 +27,8 @@ th{background:#f0f2f6}td.num{text-align:right;font-variant-numeric:tabular-nums;
 white-space:nowrap}
 td.pass{background:#e3f4e6;color:#17612a;font-weight:700;text-align:center}
 td.fail{background:#fbe4e4;color:#8b1a1a;font-weight:700;text-align:center}
-td.quote{font-style:italic;color:#334;max-width:330px}
+td.quote{font-style:italic;color:#334}table.claims{table-layout:fixed}
+table.claims td{overflow-wrap:anywhere}ul.toc{columns:2;margin:8px 0}
 code{background:#f0f2f6;padding:0 3px;border-radius:3px;font-size:.92em}
 .figs{display:flex;flex-wrap:wrap;gap:14px}
 figure{margin:6px 0;flex:1 1 520px;max-width:100%}
@@ -74,7 +75,8 @@ def _figures(items: Iterable[tuple[str, str]]) -> str:
 
 
 def _claims_table(claims: list[dict]) -> str:
-    head = ("<tr><th>claim</th><th>figure</th><th>what we measure</th><th>the paper's "
+    cols = "".join(f"<col style='width:{w}%'>" for w in (15, 6, 24, 30, 10, 9, 6))
+    head = (f"<colgroup>{cols}</colgroup><tr><th>claim</th><th>figure</th><th>what we measure</th><th>the paper's "
             "words</th><th>measured</th><th>criterion</th><th>result</th></tr>")
     rows = []
     for c in claims:
@@ -90,7 +92,7 @@ def _claims_table(claims: list[dict]) -> str:
             f"<td class='quote'>“{_e(c['paper'])}”</td><td class='num'>{measured}</td>"
             f"<td>{_e(c['threshold'])}</td>"
             f"<td class='{'pass' if ok else 'fail'}'>{'pass' if ok else 'FAIL'}</td></tr>")
-    return f"<table>{head}{''.join(rows)}</table>"
+    return f"<table class='claims'>{head}{''.join(rows)}</table>"
 
 
 def table_html(t: dict) -> str:
@@ -131,7 +133,7 @@ def render(doc: dict, sections: list[tuple[str, str, list[tuple[str, str]], str]
                  f", commit <code>{_e(meta['versions'].get('git_commit') or '?')}</code>."
                  "</div>")
     toc = "".join(f"<li><a href='#{_e(a)}'>{_e(h)}</a></li>" for a, h, _, _ in sections)
-    parts.append(f"<ul><li><a href='#claims'>Claims</a></li>{toc}"
+    parts.append(f"<ul class='toc'><li><a href='#claims'>Claims</a></li>{toc}"
                  "<li><a href='#provenance'>Provenance</a></li></ul>")
     parts.append("<h2 id='claims'>Claims</h2><p class='note'>Each claim of the paper's "
                  "Section IV, measured on our runs of its scenarios (ids ending in "
