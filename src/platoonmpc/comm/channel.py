@@ -33,7 +33,8 @@ from .channel_config import (ChannelConfig, DistanceConfig, LatencyConfig, LossC
                              OutageConfig)
 
 __all__ = ["Channel", "ChannelConfig", "DistanceConfig", "IdealChannel", "LatencyConfig",
-           "LossConfig", "LossyChannel", "OutageConfig", "STAT_KEYS", "make_channel"]
+           "LossConfig", "LossyChannel", "OutageConfig", "STAT_KEYS", "combine_stats",
+           "make_channel"]
 
 T_EPS = 1e-9
 """Tolerance on times [s]: a message arriving at ``t + T_EPS`` counts as arrived at ``t``
@@ -352,6 +353,26 @@ def make_channel(cfg: ChannelConfig | None = None, seed: int = 0) -> IdealChanne
 
 
 # ---------------------------------------------------------------------- statistics
+def combine_stats(parts: Iterable[Mapping]) -> dict:
+    """The ``stats()`` of several channels with disjoint links as one, in the same schema:
+    the networked mode's receivers each model their own incoming links. Each link's
+    latency moments are recovered from its mean, std, min and max (exact to rounding)."""
+    links = []
+    for part in parts:
+        for row in part.get("links", ()):
+            row = dict(row)
+            n = int(row["delivered"])
+            if n and row.get("latency_mean_ms") is not None:
+                mean, sd = 1e-3 * row["latency_mean_ms"], 1e-3 * row["latency_std_ms"]
+                row["_latency"] = (n, mean, n * sd * sd, 1e-3 * row["latency_min_ms"],
+                                   1e-3 * row["latency_max_ms"])
+            else:
+                row["_latency"] = (0, 0.0, 0.0, math.inf, -math.inf)
+            links.append(row)
+    links.sort(key=lambda r: (r["sender"], r["receiver"]))
+    return _summary(links)
+
+
 def _record(sender: int, receiver: int, *, sent: int, delivered: int, in_flight: int,
             latency: tuple[int, float, float, float, float], duplicates: int = 0,
             lost_random: int = 0, lost_outage: int = 0, lost_distance: int = 0) -> dict:

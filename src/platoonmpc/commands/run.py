@@ -10,6 +10,13 @@ reads a scenario file); --gp on|off switches the GP residual model and its tight
 becomes a platoon). With the GP on, config.json records the model file and its SHA-256
 and margins.png shows the margins. Ctrl-C stops the run at the next step and writes the
 steps done (no figures), marked "interrupted": true; exit code 130.
+
+--net lockstep|realtime runs it networked (docs/network.md): the world in this process,
+one process per car (platoonmpc car) over Zenoh on 127.0.0.1 (peer mode, no multicast
+scouting; --connect ENDPOINT joins an existing Zenoh network instead). lockstep gives the
+in-process results; realtime runs on a 10 Hz wall clock, a car late for its deadline
+holds its last command. metrics.json adds deadline_misses, v2v_latency_ms_median,
+v2v_latency_ms_p99 and net (per car misses, CPU per car process, processes' events).
 """
 
 from __future__ import annotations
@@ -24,19 +31,42 @@ from ..interrupt import EXIT_CODE
 
 def register(subparsers) -> None:
     from ..cli import plain
-    from ..platoon.graph import TOPOLOGIES
-    from ..sim.scenario import SCENARIO_ALIASES, SCENARIOS
 
     p = subparsers.add_parser("run", help="run a closed-loop scenario on the plant",
                               description=plain(__doc__))
-    p.add_argument("scenario", nargs="?", choices=SCENARIOS + tuple(SCENARIO_ALIASES),
-                   metavar="SCENARIO", help="bundled scenario: " + ", ".join(SCENARIOS)
-                   + " (single-lap: the former name of single-cruise)")
-    p.add_argument("--config", help="scenario file or a run's config.json (replay)")
+    add_scenario_options(p, positional=True)
     p.add_argument("--out", help="output directory, new or empty (default "
                    "runs/<scenario>-<time>)")
     p.add_argument("--force", action="store_true",
                    help="replace the previous run in --out (only a run folder)")
+    p.add_argument("--net", choices=("lockstep", "realtime"),
+                   help="networked mode (docs/network.md): the world here and one process "
+                   "per car over Zenoh on 127.0.0.1; lockstep reproduces the in-process run, "
+                   "realtime runs on a 10 Hz wall clock")
+    p.add_argument("--connect", action="append", metavar="ENDPOINT",
+                   help="with --net: join an existing Zenoh network at ENDPOINT (e.g. "
+                   "tcp/127.0.0.1:7447) instead of listening on a free loopback port")
+    p.add_argument("--run-id", help="with --net: the run's Zenoh key chunk (default "
+                   "<scenario>-<random>)")
+    p.add_argument("--json", action="store_true", help="print metrics.json to stdout")
+    p.add_argument("--quiet", action="store_true", help="no progress output")
+    p.add_argument("--no-figures", action="store_true", help="skip the figures")
+    p.set_defaults(func=main)
+
+
+def add_scenario_options(p, *, positional: bool) -> None:
+    """The scenario and its overrides (shared by ``run`` and ``car``)."""
+    from ..platoon.graph import TOPOLOGIES
+    from ..sim.scenario import SCENARIO_ALIASES, SCENARIOS
+
+    names = dict(choices=SCENARIOS + tuple(SCENARIO_ALIASES), metavar="SCENARIO",
+                 help="bundled scenario: " + ", ".join(SCENARIOS)
+                 + " (single-lap: the former name of single-cruise)")
+    if positional:
+        p.add_argument("scenario", nargs="?", **names)
+    else:
+        p.add_argument("--scenario", **names)
+    p.add_argument("--config", help="scenario file or a run's config.json (replay)")
     p.add_argument("--seed", type=int, help="override the plant seed")
     p.add_argument("--gp", choices=("on", "off"), help="GP model in the controller (default: "
                    "the scenario's controller.gp.enabled)")
@@ -50,10 +80,6 @@ def register(subparsers) -> None:
     p.add_argument("--cars", type=int, help="number of cars in the platoon (1-200)")
     p.add_argument("--topology", choices=[t for t in TOPOLOGIES if t != "custom"],
                    help="V2V graph of the platoon (default: the scenario's, plf)")
-    p.add_argument("--json", action="store_true", help="print metrics.json to stdout")
-    p.add_argument("--quiet", action="store_true", help="no progress output")
-    p.add_argument("--no-figures", action="store_true", help="skip the figures")
-    p.set_defaults(func=main)
 
 
 def resolve(args):
@@ -93,18 +119,28 @@ def main(args) -> int:
     from ..api import execute
     from ..sim.output import check_output_dir
 
+    from ..errors import ConfigError
+
+    if (args.connect or args.run_id) and not args.net:
+        raise ConfigError("--connect and --run-id need --net lockstep|realtime")
     run = resolve(args)
     name = run.scenario.name
     out = Path(args.out) if args.out else Path("runs") / f"{name}-{time.strftime('%Y%m%d-%H%M%S')}"
     check_output_dir(out, force=args.force)
     if args.quiet:
         progress = False
-    elif sys.stderr.isatty():
+    elif sys.stderr.isatty() and not args.net:
         progress = True
     else:
         progress = LineProgress(name, run.controller.Ts)
     try:
-        result = execute(run, progress=progress)
+        if args.net:
+            from ..net.launch import execute_networked
+
+            result = execute_networked(run, mode=args.net, connect=args.connect or [],
+                                       run_id=args.run_id, progress=progress or None)
+        else:
+            result = execute(run, progress=progress)
     except KeyboardInterrupt:
         print("platoonmpc: interrupted before the first step; nothing written", file=sys.stderr)
         return EXIT_CODE
@@ -132,4 +168,12 @@ def main(args) -> int:
               f"{metrics['spacing_error_final_max_m']:.3f} m, lane violations "
               f"{metrics['lane_violations']}, QP failures {metrics['qp_failures']}, "
               f"{metrics['realtime_factor']:.0f}x real time -> {out}", file=sys.stderr)
+    if args.net:
+        lat = metrics["v2v_latency_ms_median"], metrics["v2v_latency_ms_p99"]
+        print(f"{name} --net {args.net}: deadline misses {metrics['deadline_misses']}, V2V "
+              f"latency median {_ms(lat[0])} / p99 {_ms(lat[1])}", file=sys.stderr)
     return 0
+
+
+def _ms(v) -> str:
+    return "n/a" if v is None else f"{v:.2f} ms"
