@@ -213,8 +213,11 @@ def _timing_html(runs: dict) -> str:
     return table_html({"title": "per run, all cars pooled (first steps left out) [ms]",
                    "columns": ["step median", "step p99", "step max", "QP mean", "QP p99",
                                "QP max"], "rows": rows,
-                   "note": "QP: the back-end call's wall time (data in, DAQP, the solution "
-                           "out); step: the whole controller step. This machine, shared."})
+                   "note": "QP: the back-end call's wall time (data in, DAQP with the "
+                           "factorisation and row checks, the solution out); step: the "
+                           "whole controller step; on this machine, shared with other work "
+                           "(its load average is in claims.json, meta). platoonmpc bench "
+                           "times the solver's own share separately."})
 
 
 def _ablation_sections(runs, tables, fig, rel) -> list:
@@ -285,6 +288,14 @@ def _campaign_section(campaign) -> tuple:
 
 
 # ---------------------------------------------------------------------- the report
+def _load() -> float | None:
+    """The 1-minute load average (timings on a shared machine depend on it)."""
+    try:
+        return float(os.getloadavg()[0])
+    except OSError:
+        return None
+
+
 def write_report(out: str | Path, *, quick: bool = False, from_dir=None, campaign_dir=None,
                  force: bool = False, say: Callable[[str], None] = lambda line: None) -> dict:
     """Run (or read) the report's runs and write ``out``: ``index.html``,
@@ -306,6 +317,7 @@ def write_report(out: str | Path, *, quick: bool = False, from_dir=None, campaig
     if campaign_dir is not None:
         read_results(campaign_dir)  # a bad table fails before the runs
     t0 = time.perf_counter()
+    load0 = _load()
     doc: dict = {}
 
     def fill(tmp: Path) -> None:
@@ -322,6 +334,7 @@ def write_report(out: str | Path, *, quick: bool = False, from_dir=None, campaig
             "paper": PAPER, "quick": bool(quick), "quick_cars": QUICK_CARS if quick else None,
             "generated_utc": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()),
             "wall_s": time.perf_counter() - t0, "versions": software_versions(),
+            "load_average_1min": {"start": load0, "end": _load(), "cpus": os.cpu_count()},
             "from": None if from_dir is None else str(from_dir),
             "campaign": None if campaign_dir is None else str(campaign_dir),
             "exit_code": "0 when every claim passes, 1 otherwise",

@@ -129,7 +129,9 @@ def render(doc: dict, sections: list[tuple[str, str, list[tuple[str, str]], str]
     parts.append(f"<div class='summary {'allpass' if allok else 'somefail'}'><b>{passed} of "
                  f"{len(claims)} claims pass.</b> <code>platoonmpc report</code> exits with "
                  f"0 when all pass, 1 otherwise. Generated {_e(meta['generated_utc'])} in "
-                 f"{meta['wall_s']:.0f} s; platoonmpc {_e(meta['versions']['platoonmpc'])}"
+                 f"{meta['wall_s']:.0f} s (load average {fmt(meta['load_average_1min']['start'])}"
+                 f" → {fmt(meta['load_average_1min']['end'])} on "
+                 f"{meta['load_average_1min']['cpus']} CPUs); platoonmpc {_e(meta['versions']['platoonmpc'])}"
                  f", commit <code>{_e(meta['versions'].get('git_commit') or '?')}</code>."
                  "</div>")
     toc = "".join(f"<li><a href='#{_e(a)}'>{_e(h)}</a></li>" for a, h, _, _ in sections)
