@@ -3,7 +3,6 @@ axes set what docs/campaign.md says, and a run's hash is its configuration's."""
 
 import hashlib
 import json
-from pathlib import Path
 
 import pytest
 

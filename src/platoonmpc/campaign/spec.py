@@ -128,7 +128,7 @@ class SampleSpec(Frozen):
             column, where = AXES[name].column, f"{name}.{dist.kind}"
             if dist.kind in ("uniform", "loguniform") and column != "float64":
                 raise _fail(f"{where}: axis {name!r} takes {column} values; use "
-                                 "choice" + (" or integers" if column == "int64" else ""))
+                            "choice" + (" or integers" if column == "int64" else ""))
             if dist.kind == "integers" and column not in ("int64", "float64"):
                 raise _fail(f"{where}: axis {name!r} takes {column} values; use choice")
             values = dist.choice if dist.kind == "choice" else getattr(dist, dist.kind)
