@@ -203,6 +203,11 @@ class CarProcess:
         if tick.positions:
             positions(self.channel, tick.t - self.Ts, list(tick.positions.values()),
                       list(tick.positions))
+        if tick.k > 0:
+            # Rejoining: continue the sequence numbers past the previous incarnation's
+            # (one broadcast a step, seq k at step k − 1), which the receivers still hold
+            # as their newest. Car has no public setter for it yet (docs/network.md).
+            self.car._seq = max(self.car._seq, tick.k)
         msg = self.car.start(tick.t, tick.state, s0=tick.s0)
         self._v2v_pub.put(encode_v2v(self.id, self.nonce, tick.k - 1, time.time(), msg))
         self._report.put(encode_report(Kind.READY, self.id, self.nonce, tick.k, time.time()))

@@ -117,6 +117,8 @@ class WorldProcess:
         self.finals: dict[int, dict] = {}
         self.to_start: set[int] = set()
         self.misses, self.absent = [0] * n, [0] * n
+        self.missed_at: list[tuple[int, int]] = []  # (step, car), the first 100
+        self.tick_lag_ms: list[float] = []
         self.late_records = self.malformed = 0
         self.events: list[dict] = []
         self.running = self.interrupted = False
@@ -185,6 +187,8 @@ class WorldProcess:
         if realtime:
             self._pump_until(lambda: False, max(self.t0 + k * Ts - time.time(), 0.0))
         deadline = self.t0 + (k + 1) * Ts if realtime else 0.0
+        if realtime:  # how late the world itself is with this tick (a busy machine)
+            self.tick_lag_ms.append(1e3 * (time.time() - self.t0 - k * Ts))
         stepped = []
         for i in range(self.n):
             if i in self.to_start:  # a process back with the same id: start it here
@@ -206,6 +210,8 @@ class WorldProcess:
             if recs[i] is None:
                 if i in stepped and self.alive[i]:
                     self.misses[i] += 1
+                    if len(self.missed_at) < 100:
+                        self.missed_at.append((k, i))
                 else:
                     self.absent[i] += 1
         del self.records[k]
@@ -357,13 +363,22 @@ class WorldProcess:
                 cpu[i] = f["cpu_s"] / f["wall_s"]
         return {
             "deadline_misses": int(sum(self.misses)),
-            "v2v_latency_ms_median": float(np.median(lat)) if lat.size else None,
-            "v2v_latency_ms_p99": float(np.percentile(lat, 99)) if lat.size else None,
+            "v2v_latency_ms_median": _pct(lat, 50),
+            "v2v_latency_ms_p99": _pct(lat, 99),
             "net": {"mode": self.mode, "deadline_misses_per_car": list(self.misses),
                     "steps_absent_per_car": list(self.absent),
+                    "missed": [{"k": k, "car": i} for k, i in self.missed_at],
                     "cpu_per_car_process": cpu,
                     "late_ticks_per_car": [self.finals.get(i, {}).get("late_ticks")
                                            for i in range(self.n)],
                     "late_records": self.late_records, "v2v_samples": int(lat.size),
+                    "tick_lag_ms_median": _pct(self.tick_lag_ms, 50),
+                    "tick_lag_ms_p99": _pct(self.tick_lag_ms, 99),
+                    "tick_lag_ms_max": _pct(self.tick_lag_ms, 100),
                     "cars_without_final": [i for i in range(self.n) if i not in self.finals],
                     "events": self.events}}
+
+
+def _pct(values, q: float) -> float | None:
+    values = np.asarray(values, float)
+    return float(np.percentile(values, q)) if values.size else None
