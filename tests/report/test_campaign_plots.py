@@ -56,3 +56,14 @@ def test_missing_table_or_column_names_the_option(tmp_path):
     folder = write_campaign(tmp_path / "c", campaign_table().drop(columns=["regime_acc_s"]))
     with pytest.raises(ConfigError, match="regime_acc_s"):
         cp.read_results(folder)
+
+
+def test_regime_shares_sum_to_100_per_run():
+    df = campaign_table()
+    ok = df[df.status == "ok"]
+    sh = cp.regime_shares(ok)
+    cols = list(cp.REGIME_COLUMNS)
+    assert np.allclose(sh[cols].sum(axis=1), 100.0)
+    k = ok.index[5]
+    assert sh.loc[k, "regime_acc_s"] == pytest.approx(
+        100 * ok.loc[k, "regime_acc_s"] / ok.loc[k, cols].sum())

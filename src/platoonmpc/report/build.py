@@ -282,7 +282,7 @@ def _campaign_section(campaign) -> tuple:
             ("smallest CoG gap [m]", campaign.min_gap_m)]
     html = kv_html(rows) + (f"<p><b>{campaign.message}</b></p>" if campaign.message else "")
     caps = ["smallest CoG gap per run vs loss rate (binned), d_safe dashed",
-            "mean time in each regime, all followers, vs loss rate"]
+            "share of the followers' time in each regime (mean per bin) vs loss rate"]
     return ("campaign", "Campaign: minimum gap and regimes vs loss rate",
             list(zip(campaign.figures, caps)), html)
 

@@ -19,7 +19,8 @@ from ..errors import ConfigError
 from ..viz.platoon import REGIMES
 from .figures import save
 
-__all__ = ["CampaignSummary", "read_results", "loss_bins", "campaign_plots", "REQUIRED"]
+__all__ = ["CampaignSummary", "read_results", "loss_bins", "regime_shares", "campaign_plots",
+           "REQUIRED"]
 
 REQUIRED = ("status", "min_gap_cog_m", "d_safe_m", "regime_operational_s",
             "regime_degraded_s", "regime_acc_s")
@@ -129,19 +130,31 @@ def min_gap_figure(df, path: Path) -> Path:
     return save(fig, path)
 
 
+def regime_shares(df):
+    """Each run's time in each regime as a share [%] of its followers' total time (runs
+    of different platoon sizes and durations compare)."""
+    cols = list(REGIME_COLUMNS)
+    total = df[cols].sum(axis=1).to_numpy(float)
+    out = df.copy()
+    for c in cols:
+        out[c] = 100 * df[c].to_numpy(float) / np.where(total > 0, total, np.nan)
+    return out
+
+
 def regime_figure(df, path: Path) -> Path:
-    """Mean time in each GDU regime (summed over followers) against the loss rate."""
+    """Mean share of the followers' time in each GDU regime against the loss rate."""
     from ..viz.figures import plt
 
     fig, ax = plt.subplots(figsize=(7.0, 3.4), layout="constrained")
-    for j, (label, frame) in enumerate(_groups(df)):
+    for j, (label, frame) in enumerate(_groups(regime_shares(df))):
         for col, code in REGIME_COLUMNS.items():
             x, groups = _per_bin(frame, col)
             name, colour = REGIMES[code]
-            ax.plot(100 * x, [g.mean() for g in groups], color=colour, marker="o", ms=4,
-                    ls=("-", "--", ":")[j % 3], label=f"{name} {label}".strip())
+            ax.plot(100 * x, [np.nanmean(g) for g in groups], color=colour, marker="os"[j % 2],
+                    ms=5 - j, ls=("-", "--", ":")[j % 3], label=f"{name} {label}".strip())
     ax.set_xlabel("mean V2V loss rate [%]")
-    ax.set_ylabel("time in regime, all followers [s]")
+    ax.set_ylabel("share of follower time [%]")
+    ax.set_ylim(-3, 103)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
     return save(fig, path)
