@@ -16,9 +16,12 @@ SAFETY = ("collisions", "min_gap_cog_m", "min_gap_bumper_m", "spacing_error_rms_
 
 
 def test_lockstep_equals_the_in_process_run_on_a_lossy_channel():
-    """Three car processes, each with the channel model of its incoming links: the loss
-    and latency fates, the logs and the metrics are the in-process run's."""
-    run = resolve_run("lossy-plf", cars=3, duration_s=3.0)
+    """Three car processes, each with the channel model of its incoming links (bursty
+    loss, latency, duplicates, an outage, distance-dependent delivery from the positions
+    the world sends): the fates, the logs and the metrics are the in-process run's."""
+    v2v = {"duplicate_p": 0.2, "distance": {"d_half_m": 32.0},
+           "outages": [{"t_start_s": 1.0, "t_end_s": 1.6, "link": [0, 2]}]}
+    run = resolve_run("lossy-plf", cars=3, duration_s=3.0, changes={"scenario": {"v2v": v2v}})
     ref = execute(run)
     net = execute_networked(run, mode="lockstep", join_s=120.0)
     for i, (a, b) in enumerate(zip(ref.result.logs, net.result.logs)):
@@ -32,7 +35,8 @@ def test_lockstep_equals_the_in_process_run_on_a_lossy_channel():
     va, vb = ref.metrics["v2v"], net.metrics["v2v"]
     for key in va:  # per-receiver statistics pooled: equal up to rounding
         assert vb[key] == pytest.approx(va[key], rel=1e-12), key
-    assert va["lost_random"] > 0  # the lossy channel did act
+    for cause in ("lost_random", "lost_outage", "lost_distance", "duplicates"):
+        assert va[cause] > 0, cause  # every part of the channel model did act
     assert net.metrics["deadline_misses"] == 0
     assert net.metrics["v2v_latency_ms_median"] > 0
     assert net.metrics["net"]["car_exit_codes"] == [0, 0, 0]

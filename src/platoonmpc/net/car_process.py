@@ -94,6 +94,7 @@ class CarProcess:
         self._v2v_lock = threading.Lock()
         self._v2v_new = threading.Condition(self._v2v_lock)
         self._world_gone = threading.Event()
+        self._present: set[int] = set()  # car processes whose liveliness token is here
         self.latency_ms: list[float] = []
         self.malformed = self.stale_v2v = self.late_ticks = self.steps = 0
         self._lane_change_s = None
@@ -105,6 +106,7 @@ class CarProcess:
         with blas_threads(self.run.controller.blas_threads):
             self.road, ref, self.graph = build_road(self.run)
             self.car = build_car(self.run, self.id, ref, self.graph)
+            self._receivers = set(self.graph.receivers_of(self.id))
             self.channel = make_channel(self.run.scenario.v2v, self.run.scenario.seed)
             self.session = open_session(listen=self.listen, connect=self.connect)
             try:
@@ -120,6 +122,8 @@ class CarProcess:
                                                         history=True)]
         self._subs += [s.declare_subscriber(keys.v2v(j), self._on_v2v)
                        for j in self.graph.senders_of(self.id)]
+        self._subs.append(s.liveliness().declare_subscriber(keys.car_alive("*"), self._on_car,
+                                                            history=True))
         self._v2v_pub = s.declare_publisher(keys.v2v(self.id))
         self._report = s.declare_publisher(keys.report(self.id))
         started = False
@@ -129,13 +133,20 @@ class CarProcess:
             if self._world_gone.is_set():
                 return self._quit("the world went away")
             now = time.monotonic()
-            if not started and now >= t_hello:  # until the world starts us
+            # HELLO (until the world starts us) once every receiver's token is here: a
+            # token is declared after its subscribers, on the same link, so our
+            # broadcasts will reach them (Zenoh drops samples no subscriber is known for)
+            if not started and now >= t_hello and self._receivers <= self._present:
                 self._report.put(encode_report(Kind.HELLO, self.id, self.nonce, -1,
                                                time.time(), pid=os.getpid(),
                                                digest=self.digest))
                 t_hello = now + 0.5
             limit = self.join_s if not started else self.idle_s
             if now - t_last > limit:
+                missing = sorted(self._receivers - self._present)
+                if not started and missing:
+                    return self._quit(f"car process(es) {missing} did not appear within "
+                                      f"{limit:g} s")
                 return self._quit(f"no {'START' if not started else 'tick'} from the world "
                                   f"for {limit:g} s")
             try:
@@ -190,6 +201,16 @@ class CarProcess:
             self.latency_ms.append(1e3 * (t_recv - env.wall))
             self._v2v.append((env.k, env.car, env.body))
             self._v2v_new.notify_all()
+
+    def _on_car(self, sample) -> None:
+        import zenoh
+
+        car = self.keys.car_of(sample.key_expr)
+        if car is not None:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self._present.add(car)
+            else:
+                self._present.discard(car)
 
     def _on_world(self, sample) -> None:
         import zenoh

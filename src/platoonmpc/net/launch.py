@@ -74,9 +74,12 @@ def execute_networked(cfg: RunConfig, *, mode: str, connect: list[str] = (),
                   f"{cfg.scenario.n_cars} car processes", file=log, flush=True)
             env = dict(os.environ, PYTHONUNBUFFERED="1")
             for i in range(cfg.scenario.n_cars):
+                # their own session: a terminal's Ctrl-C reaches the world only, which
+                # ends the run at a step boundary and sends END
                 procs.append(subprocess.Popen(car_command(config, i, run_id, mode, endpoints),
                                               stdin=subprocess.DEVNULL,
-                                              stdout=subprocess.DEVNULL, env=env))
+                                              stdout=subprocess.DEVNULL, env=env,
+                                              start_new_session=True))
 
         world = WorldProcess(cfg, run_id=run_id, mode=mode, listen=listen, connect=connect,
                              join_s=join_s, progress=progress, log=log)

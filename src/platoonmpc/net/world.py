@@ -172,7 +172,8 @@ class WorldProcess:
                                               time.time(), 0.0, expect=expect))
             self._pump_until(lambda: all(i in self.finals for i in live), self.final_s,
                              lambda: f"car(s) {[i for i in live if i not in self.finals]} "
-                             "sent no FINAL", fatal=self.mode == "lockstep")
+                             "sent no FINAL",
+                             fatal=self.mode == "lockstep" and not self.interrupted)
         except NetError as err:
             self._abort(str(err))
             raise
