@@ -91,7 +91,8 @@ def test_from_reads_the_runs_and_measures_the_same(quick):
     doc = json.loads(again.stdout)
     for run in doc["meta"]["runs"].values():
         assert run["source"] != "run"
-    assert not (base / "rep2" / "runs").exists()
+    for key in doc["meta"]["runs"]:   # copied: the report keeps the runs it shows
+        assert (base / "rep2" / "runs" / key / "timeseries.csv").is_file()
     measured = {c["id"]: c["measured"] for c in first["claims"]}
     for c in doc["claims"]:   # the run folders hold the series at full precision
         assert c["measured"] == pytest.approx(measured[c["id"]], rel=1e-9), c["id"]

@@ -5,9 +5,9 @@ claims table, Figs. 2-5 reproduced, the QP time, the ablations GP on/off, RTI vs
 NMPC, PF/PLF/BD, ACC vs PLF, and with --campaign the plots of a campaign's results
 against the V2V loss rate), claims.json (every claim: id, figure, claim, the paper's
 words, measured, unit, threshold, passed; meta: versions, configuration hashes, the
-quick flag), figures/ and runs/ (the run folders made). --from DIR reuses run folders
-in DIR whose whole configuration matches a run the report needs (a previous report's
-runs/, or platoonmpc run outputs); the others are run. --quick: 3 cars and shorter runs,
+quick flag), figures/ and runs/ (the run folders, made or copied). --from DIR reuses
+the run folders in DIR whose whole configuration matches a run the report needs (a
+previous report's runs/, or platoonmpc run outputs); the others are run. --quick: 3 cars and shorter runs,
 marked as such on the page. Exit code 0 when every claim passes, 1 when one fails, 2 on
 bad input, 130 on Ctrl-C (nothing written).
 """

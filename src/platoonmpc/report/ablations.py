@@ -60,8 +60,9 @@ def _metric_rows(metrics: list[dict], rows=_PLATOON_ROWS) -> list[tuple[str, lis
 
 
 def gp_table(runs: dict) -> Table | None:
-    """GP off vs on, per scenario with both variants (``key`` and ``key-gp``)."""
-    pairs = [k for k in runs if not k.endswith("-gp") and k + "-gp" in runs]
+    """GP off vs on, per scenario with both variants (``key`` and ``key-gp``; the
+    lane change's baseline without the manoeuvre left out)."""
+    pairs = [k for k in runs if not k.endswith(("-gp", "-none")) and k + "-gp" in runs]
     if not pairs:
         return None
     cols, metrics = [], []

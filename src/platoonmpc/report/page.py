@@ -152,7 +152,7 @@ def render(doc: dict, sections: list[tuple[str, str, list[tuple[str, str]], str]
                  "<th>source</th><th>wall [s]</th><th>config SHA-256</th></tr>"
                  f"{runs}</table>" + kv_html(meta["versions"].items()) +
                  "<p class='note'>Each run's folder (config.json, timeseries.csv, "
-                 "metrics.json) is under <code>runs/</code> when this report ran it; "
+                 "metrics.json) is under <code>runs/</code>; "
                  "<code>platoonmpc run --config runs/KEY/config.json</code> replays it, and "
                  "<code>platoonmpc report --from runs</code> reuses them.</p>")
     body = "\n".join(parts)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import shutil
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -137,7 +138,8 @@ def obtain(specs: list[RunSpec], *, from_dir: str | Path | None = None,
            save_to: Path | None = None,
            say: Callable[[str], None] = lambda line: None) -> dict[str, Obtained]:
     """Every spec's run: read from ``from_dir`` when a run folder there has the same
-    resolved configuration, else run (and saved, without figures, to ``save_to/key``).
+    resolved configuration, else run; either way its folder goes to ``save_to/key``
+    (a run made here without figures, a run read as it was).
 
     Raises
     ------
@@ -160,6 +162,8 @@ def obtain(specs: list[RunSpec], *, from_dir: str | Path | None = None,
         h = config_hash(cfg)
         if h in index:
             out[spec.key] = Obtained(spec, load_run(index[h]), str(index[h]), 0.0, h)
+            if save_to is not None:  # the report keeps its runs (--from may be replaced)
+                shutil.copytree(index[h], save_to / spec.key)
             say(f"report: {spec.key}: read {index[h]}")
             continue
         t0 = time.perf_counter()
