@@ -28,7 +28,8 @@ white-space:nowrap}
 td.pass{background:#e3f4e6;color:#17612a;font-weight:700;text-align:center}
 td.fail{background:#fbe4e4;color:#8b1a1a;font-weight:700;text-align:center}
 td.quote{font-style:italic;color:#334}table.claims{table-layout:fixed}
-table.claims td{overflow-wrap:anywhere}ul.toc{columns:2;margin:8px 0}
+table.claims td{overflow-wrap:anywhere}
+td.meas{text-align:right;font-variant-numeric:tabular-nums}ul.toc{columns:2;margin:8px 0}
 code{background:#f0f2f6;padding:0 3px;border-radius:3px;font-size:.92em}
 .figs{display:flex;flex-wrap:wrap;gap:14px}
 figure{margin:6px 0;flex:1 1 520px;max-width:100%}
@@ -36,7 +37,8 @@ figure img{max-width:100%;border:1px solid #e3e6ea}
 figcaption{font-size:.85em;color:#445}
 blockquote{margin:6px 0 10px;padding:4px 12px;border-left:3px solid #99a;color:#334;
 font-style:italic}
-.note{font-size:.88em;color:#445}
+.note{font-size:.88em;color:#445}details{text-align:left;margin-top:4px}
+summary{cursor:pointer;color:#445;font-size:.85em}
 """
 
 
@@ -75,7 +77,7 @@ def _figures(items: Iterable[tuple[str, str]]) -> str:
 
 
 def _claims_table(claims: list[dict]) -> str:
-    cols = "".join(f"<col style='width:{w}%'>" for w in (15, 6, 24, 30, 10, 9, 6))
+    cols = "".join(f"<col style='width:{w}%'>" for w in (15, 6, 23, 29, 12, 9, 6))
     head = (f"<colgroup>{cols}</colgroup><tr><th>claim</th><th>figure</th><th>what we measure</th><th>the paper's "
             "words</th><th>measured</th><th>criterion</th><th>result</th></tr>")
     rows = []
@@ -84,12 +86,17 @@ def _claims_table(claims: list[dict]) -> str:
         measured = fmt(c["measured"]) + (f" {c['unit']}" if c["unit"] not in ("-", "") else "")
         if why:
             measured += f"<br><span class='note'>{_e(why)}</span>"
+        more = {k: v for k, v in c["detail"].items() if k != "why"}
+        if more:
+            measured += ("<details><summary>details</summary><span class='note'>" +
+                         "<br>".join(f"{_e(k)}: {_e(fmt(v))}" for k, v in more.items()) +
+                         "</span></details>")
         ok = c["passed"]
         rows.append(
             f"<tr id='claim-{_e(c['id'])}'><td><code>{_e(c['id'])}</code><br>"
             f"<span class='note'>run <code>{_e(c['run'])}</code></span></td>"
             f"<td>{_e(c['figure'])}</td><td>{_e(c['claim'])}</td>"
-            f"<td class='quote'>“{_e(c['paper'])}”</td><td class='num'>{measured}</td>"
+            f"<td class='quote'>“{_e(c['paper'])}”</td><td class='meas'>{measured}</td>"
             f"<td>{_e(c['threshold'])}</td>"
             f"<td class='{'pass' if ok else 'fail'}'>{'pass' if ok else 'FAIL'}</td></tr>")
     return f"<table class='claims'>{head}{''.join(rows)}</table>"
