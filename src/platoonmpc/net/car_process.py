@@ -18,7 +18,8 @@ incoming links, whose random streams are keyed by (seed, sender, receiver) as in
 so every message has the fate it has in the in-process run. Lockstep: the car waits for
 the broadcasts the tick says were made at step k − 1 before it steps (bounded). Real
 time: it steps on what has arrived; a tick whose deadline has already passed when the car
-gets to it is skipped (the world holds the car's last command).
+gets to it is still stepped (the car's clocks must move on; a step costs ~1 ms, so the
+car catches up) though the world has held its last command.
 
 The process stops by itself: at END, at ABORT, when the world's liveliness token goes
 away, or when no tick came for ``idle_s``.
@@ -163,8 +164,10 @@ class CarProcess:
                 started = True
             elif tick.kind == Kind.STEP and started:
                 if self.mode == "realtime" and time.time() > tick.deadline:
-                    self.late_ticks += 1  # the world already held our command
-                    continue
+                    # The world has held our command already, but the car still steps:
+                    # its clocks (the leader's virtual point, filters, link monitor) move
+                    # one T_s per step, and a skipped step would leave them behind.
+                    self.late_ticks += 1
                 self._step(tick)
             elif tick.kind == Kind.END:
                 if started:
