@@ -18,10 +18,10 @@ Clocks. *lockstep*: step k + 1 starts when every record of step k is in; a car t
 not answer within ``step_s``, or that leaves, aborts the run (ABORT to all, then
 :class:`NetError`). *realtime*: tick k is sent at ``t0 + k T_s`` on the wall clock and
 step k's deadline is ``t0 + (k + 1) T_s``; a live car whose record is not in by then
-holds its last command and counts a deadline miss. A car process that goes away (its
-liveliness token) is absent, its car holds its last command; a process that comes back
-with the same id (a new HELLO) is started again at the next tick from its car's true
-state.
+holds its last command and counts a deadline miss; a car without a record for more than
+:data:`SILENT_S` brakes (:meth:`World.held`). A car process that goes away (its liveliness
+token) is absent; a process that comes back with the same id (a new HELLO) is started
+again at the next tick from its car's true state.
 """
 
 from __future__ import annotations
@@ -48,6 +48,11 @@ __all__ = ["RemoteCar", "WorldProcess"]
 
 GONE_S = 2.0
 """Lockstep: how long a car process may be gone before the run fails [s]."""
+SILENT_S = 0.5
+"""Real time: a car without a record for longer than this [s] brakes (its last steering
+held, the controller's own braking fallback law): its computer is gone, and a car that
+held its last throttle and steering for seconds would leave the lane and, restarted off
+it, spin (measured)."""
 
 
 @dataclass(frozen=True)
@@ -117,6 +122,7 @@ class WorldProcess:
         self.finals: dict[int, dict] = {}
         self.to_start: set[int] = set()
         self.misses, self.absent = [0] * n, [0] * n
+        self.silent, self.braked = [0] * n, [0] * n  # steps without a record: in a row, braked
         self.missed_at: list[tuple[int, int]] = []  # (step, car), the first 100
         self.tick_lag_ms: list[float] = []
         self.late_records = self.malformed = 0
@@ -208,13 +214,19 @@ class WorldProcess:
                              f"{[i for i in range(self.n) if i not in got]}")
         recs = [got.get(i) for i in range(self.n)]
         for i in range(self.n):
-            if recs[i] is None:
-                if i in stepped and self.alive[i]:
-                    self.misses[i] += 1
-                    if len(self.missed_at) < 100:
-                        self.missed_at.append((k, i))
-                else:
-                    self.absent[i] += 1
+            if recs[i] is not None:
+                self.silent[i] = 0
+                continue
+            if i in stepped and self.alive[i]:
+                self.misses[i] += 1
+                if len(self.missed_at) < 100:
+                    self.missed_at.append((k, i))
+            else:
+                self.absent[i] += 1
+            self.silent[i] += 1
+            if self.silent[i] * Ts > SILENT_S + 1e-9:  # its computer is gone: it brakes
+                recs[i] = world.held(i, k, brake=True)
+                self.braked[i] += 1
         del self.records[k]
         self._at_end = world.advance(k, recs)
         return [r is not None and r.broadcast for r in recs]
@@ -368,6 +380,7 @@ class WorldProcess:
             "v2v_latency_ms_p99": _pct(lat, 99),
             "net": {"mode": self.mode, "deadline_misses_per_car": list(self.misses),
                     "steps_absent_per_car": list(self.absent),
+                    "steps_braked_per_car": list(self.braked),
                     "missed": [{"k": k, "car": i} for k, i in self.missed_at],
                     "cpu_per_car_process": cpu,
                     "late_ticks_per_car": [self.finals.get(i, {}).get("late_ticks")

@@ -411,7 +411,7 @@ class World:
         whether the leader reached the end of the lane."""
         t, states = k * self.Ts, self._states
         for i in range(self.n):
-            rec = records[i] if records[i] is not None else self._held(i, k, states[i])
+            rec = records[i] if records[i] is not None else self.held(i, k)
             self._last[i] = rec
             self.plants[i].step(rec.command, self.Ts)
             _log_row(self.logs[i], k, t, states[i], rec, self.ref)
@@ -422,6 +422,19 @@ class World:
         self.done = k + 1
         lead = records[0] if records[0] is not None else self._last[0]
         return lead.s0 >= self.ref.length - self.run.scenario.s_end_margin
+
+    def held(self, i: int, k: int, *, brake: bool = False) -> StepRecord:
+        """Car ``i``'s record at step ``k`` (after :meth:`observe`) when it gave none: its
+        last command held or, with ``brake``, stepped toward the controller's braking
+        fallback (``controller.brake_D`` at the rate limit ``D_rate_max``, δ held), on
+        its true state's projection."""
+        rec = self._held(i, k, self._states[i])
+        if brake:
+            D = max(self.run.controller.brake_D,
+                    float(rec.command[0]) - self.vehicles[i].D_rate_max * self.Ts)
+            delta = float(rec.command[1])
+            rec = rec._replace(command=np.array([D, delta]), u=np.array([D, delta, 0.0]))
+        return rec
 
     def _held(self, i: int, k: int, x) -> StepRecord:
         prev = self._last[i]
