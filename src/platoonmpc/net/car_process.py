@@ -74,7 +74,7 @@ class CarProcess:
     """
 
     def __init__(self, run: RunConfig, car_id: int, *, run_id: str, mode: str,
-                 listen=(), connect=(), join_s: float = 120.0, idle_s: float = 30.0,
+                 listen=(), connect=(), join_s: float = 180.0, idle_s: float = 30.0,
                  wait_s: float = 30.0, log=sys.stderr):
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
