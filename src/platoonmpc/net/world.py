@@ -17,8 +17,8 @@ through Zenoh (:mod:`.keys`, :mod:`.wire`):
 Clocks. *lockstep*: step k + 1 starts when every record of step k is in; a car that does
 not answer within ``step_s``, or that leaves, aborts the run (ABORT to all, then
 :class:`NetError`). *realtime*: tick k is sent at ``t0 + k T_s`` on the wall clock and
-step k's deadline is ``t0 + (k + 1) T_s``; a live car whose record is not in by then
-holds its last command and counts a deadline miss; a car without a record for more than
+step k's deadline is ``t0 + (k + 1) T_s``; a live car whose record was not sent by then
+(its stamp) holds its last command and counts a deadline miss; a car without a record for more than
 :data:`SILENT_S` brakes (:meth:`World.held`). A car process that goes away (its liveliness
 token) is absent; a process that comes back with the same id (a new HELLO) is started
 again at the next tick from its car's true state.
@@ -125,6 +125,7 @@ class WorldProcess:
         self.silent, self.braked = [0] * n, [0] * n  # steps without a record: in a row, braked
         self.missed_at: list[tuple[int, int]] = []  # (step, car), the first 100
         self.tick_lag_ms: list[float] = []
+        self._deadline = 0.0
         self.late_records = self.malformed = 0
         self.events: list[dict] = []
         self.running = self.interrupted = False
@@ -206,8 +207,10 @@ class WorldProcess:
                        deadline=deadline, expect=() if realtime else self._expect(i, broadcast))
             stepped.append(i)
         got = self.records.setdefault(k, {})
+        self._deadline = deadline
         if realtime:
             self._pump_until(lambda: False, max(deadline - time.time(), 0.0))
+            self._drain()  # what came in while this process waited for the CPU
         else:
             self._pump_until(lambda: len(got) == self.n, self.step_s,
                              lambda: f"no record of step {k} from car(s) "
@@ -294,6 +297,15 @@ class WorldProcess:
                 continue
             self._handle(item)
 
+    def _drain(self) -> None:
+        """Handle the reports already received, without waiting."""
+        while True:
+            try:
+                item = self._inbox.get_nowait()
+            except queue.Empty:
+                return
+            self._handle(item)
+
     def _check_gone(self) -> None:
         """Lockstep cannot go on without a car: a process gone for ``GONE_S`` fails the run
         (a grace period, as a liveliness token may be withdrawn and declared again while
@@ -339,7 +351,9 @@ class WorldProcess:
         if item.kind == Kind.READY:
             self.ready.add(i)
         elif item.kind == Kind.RECORD:
-            if item.k in self.records:
+            # on time: sent by the deadline (the car's stamp, the same host clock)
+            if item.k in self.records and (self.mode == "lockstep" or
+                                           item.wall <= self._deadline):
                 self.records[item.k][i] = item.record
             else:
                 self.late_records += 1
