@@ -38,13 +38,15 @@ def _probe():
                  u, u + rng.normal(0, 0.05, (200, 2))]
 
 
-def _assert_same_model(rebuilt, shipped, names):
+def _assert_same_model(rebuilt, shipped, names, atol_scale=1e-8):
+    """Same arrays, and the same predictions at 200 probe points to ``rtol`` 1e-5 or
+    ``atol_scale`` × the output's largest magnitude."""
     for name in names:
         np.testing.assert_allclose(getattr(rebuilt, name), getattr(shipped, name), rtol=1e-6,
                                    atol=1e-9, err_msg=name)
     z = _probe()
     for a, b in zip(rebuilt.predict(z, return_jacobian=True), shipped.predict(z, return_jacobian=True)):
-        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-8 * np.abs(b).max())
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=atol_scale * np.abs(b).max())
 
 
 def test_recipe_data_and_posterior_reproduce_the_shipped_model():
@@ -61,7 +63,10 @@ def test_recipe_data_and_posterior_reproduce_the_shipped_model():
     Ys = (data.targets - rebuilt.y_mean_) / rebuilt.y_scale_
     post = [rebuilt._posterior(Zs, Ys[:, j], j) for j in range(3)]
     rebuilt.alpha_, rebuilt.w_ = np.array([p[0] for p in post]), np.array([p[1] for p in post])
-    _assert_same_model(rebuilt, shipped, ("z_mean_", "z_scale_", "y_mean_", "y_scale_"))
+    # the posterior solved anew from the data (not the training run's own factorisation):
+    # its near-zero outputs agree to ~1e-9 absolute, 1e-7 of the output's scale
+    _assert_same_model(rebuilt, shipped, ("z_mean_", "z_scale_", "y_mean_", "y_scale_"),
+                       atol_scale=1e-7)
 
 
 @pytest.mark.slow

@@ -277,3 +277,17 @@ def test_one_control_period_is_fast(plant):
     for _ in range(n):
         plant.step([0.05, 0.01], 0.1)
     assert (time.perf_counter() - t0) / n < 2e-3  # measured ≈ 0.1 ms compiled, 0.2 ms not
+
+
+@pytest.mark.parametrize("delta", [0.2, 0.45])
+def test_a_stopped_car_with_its_wheels_turned_stays_put(delta):
+    """A wheel at rest has no slip (slip angle taken in the wheel's frame): braked to a
+    stop with the wheels turned, the car stays where it stopped. (The body-frame slip
+    δ − atan(v_y / max(v_x, v_guard)) gives α = δ at rest, and the steered wheels' full
+    cornering force pushed a parked car sideways at decimetres per second.)"""
+    x = drive(DualTrackPlant(), 3.0, delta, 8.0, D=-0.4)
+    assert x[30, 3] == pytest.approx(0.0, abs=0.02)  # stopped within 3 s
+    rest = x[40:]  # the last 4 s
+    moved = np.hypot(*(rest[-1, :2] - rest[0, :2]))
+    assert moved < 0.01
+    assert np.abs(rest[:, 4]).max() < 0.01 and np.abs(rest[:, 5]).max() < 0.01

@@ -39,7 +39,10 @@ class PlausibilityConfig(Frozen):
     v_max_mps: Annotated[float, Field(gt=0, le=150)] = Field(
         70.0, description="largest speed between consecutive plan nodes [m/s]")
     a_max_mps2: Annotated[float, Field(gt=0, le=100)] = Field(
-        15.0, description="largest acceleration between consecutive node speeds [m/s²]")
+        25.0, description="largest acceleration between consecutive node speeds [m/s²]: "
+        "above any car's 1.2 g because a real-time (one SQP iteration) plan is only "
+        "linearisation-consistent; a genuine plan's last stage reached 20 m/s² in "
+        "plf-emergency-braking (a car braking at its horizon's end while starting off)")
     jump_max_m: Annotated[float, Field(gt=0, le=100)] = Field(
         3.0, description="largest distance of a plan's first node from the sender's last "
         "accepted plan at that time [m]")

@@ -106,11 +106,11 @@ class PredecessorConfig(Frozen):
         "the paper's constant-velocity prediction: a radar-only follower otherwise reacts "
         "to an emergency brake only once the gap has shrunk)")
     decel_tau_s: float = Field(
-        0.15, gt=0, le=10, description="time constant of the low-pass deceleration "
+        0.08, gt=0, le=10, description="time constant of the low-pass deceleration "
         "estimate from the filtered speed [s]")
     decel_deadband_mps2: float = Field(
-        0.5, ge=0, le=10, description="deceleration below which the prediction stays at "
-        "constant velocity (the estimate's noise) [m/s²]")
+        0.3, ge=0, le=10, description="deceleration below which the prediction stays at "
+        "constant velocity [m/s²]")
     decel_hold_s: float = Field(
         0.5, gt=0, le=10, description="how long the prediction holds a measured "
         "deceleration before constant velocity [s] (a braking predecessor is not assumed "

@@ -37,7 +37,10 @@ class Weights(Frozen):
 class Limits(Frozen):
     """Boxes (III-B.1), friction (III-B.4) and safety parameters (III-B.2/3)."""
 
-    v_x: tuple[float, float] = Field(description="state box on v_x [m/s]")
+    v_x: tuple[float, float] = Field(description="state box on v_x [m/s], hard at every node "
+                                     "(shipped: −0.5 … 60: below 0 by what the linearised model "
+                                     "at rest can predict of rolling back; a hard 0 made the "
+                                     "QP infeasible for cars stopped under a brake)")
     v_theta_max: Annotated[float, Field(gt=0, le=100)] = Field(description="v̄_θ [m/s]")
     dv_theta_max: Pos = Field(description="|Δv_θ| per step [m/s]")
     mu: Annotated[float, Field(gt=0, le=2)] = Field(description="friction coefficient")

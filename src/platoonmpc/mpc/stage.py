@@ -29,7 +29,7 @@ the polygon of ``friction_facets`` facets inscribed in the circle of radius μ g
 cos θ_j a_x + sin θ_j a_y ≤ μ g cos(π/n_f), linearised at the stage's point. With the GP
 off, a_x = F_rx(v_x, D)/m (the traction law) and a_y = κ v_x², as in the paper. With the
 GP on, a_x is that of the GP-corrected model (5), a_x + (μ̄_vx + J̄_vx (z − z̄))/T_s from the
-same rows ``P_GP`` (the plant brakes up to 9.4 m/s² at D = −1 where the traction law
+same rows ``P_GP`` (the plant brakes up to 8.9 m/s² at D = −1 where the traction law
 gives 6.7–7.2 m/s² between 30 and 15 m/s: the GP has learnt it), and each facet is shrunk by |cos θ_j| m_t, m_t = β_f σ_ax,t the
 margin of row ``P_FRIC`` (σ_ax,t = √Σ_d,vx(z̄_t)/T_s from the layer's variance, capped;
 :class:`~platoonmpc.mpc.gp_layer.Tightening`): h_j is linear in a_x with a_y fixed by

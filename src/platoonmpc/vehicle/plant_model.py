@@ -9,11 +9,13 @@ noise ``w = [w_ax, w_ay, w_omega]`` [m/s², m/s², rad/s²], step ``h`` [s]. Equ
 * actuators: δ̇_a = sat_{±r}((sat(δ) − δ_a)/τ_δ), Ḋ_a = (sat(D) − D_a)/τ_D;
 * loads, wheel i ∈ {fl, fr, rl, rr} at (x_i, y_i), y > 0 left:
   F_z,i = F_z0,i ∓ m a_x h/(2L) ∓ χ_axle m a_y h / t;
-* slip angles α_i = δ_i − atan(v_y,i / v_x,i) with the wheel-centre velocities;
+* slip angles α_i = δ_i − atan(v_y,i / v_x,i) with the wheel-centre velocities, taken in
+  the wheel's frame so that a wheel at rest has none (docs/plant.md);
 * lateral force (Pacejka): F_y0 = D sin(C atan(Bα − E(Bα − atan Bα))), D = μ(F_z) F_z,
   μ(F_z) = μ (1 + p_Dy2 dfz), B = K_y(F_z)/(C D),
   K_y(F_z) ∝ sin(2 atan(F_z/(p_Ky2 F_z0))) with K_y(F_z0) = K_y0, dfz = F_z/F_z0 − 1;
-* longitudinal: demanded drive/brake/rolling force clipped to ±η μ(F_z) F_z, lateral
+* longitudinal: demanded drive/brake/rolling force clipped to ±η_i μ(F_z) F_z (η_i: ABS on
+  the front wheels, EBD/TCS on the rear), lateral
   force scaled by the friction ellipse √(1 − (F_x/(μ F_z))²) (combined slip);
 * body: Newton–Euler of the planar body with aerodynamic drag ½ρ c_D A u_r|u_r| on the
   longitudinal airspeed u_r and a crosswind side force at the centre of pressure.
@@ -128,21 +130,29 @@ def plant_rhs(p: PlantParams, z, u, w, e=CALM):
     fx_rear = 0.5 * drive - 0.5 * brake * (1.0 - p.brake_front_share) * sgn
 
     cd, sd = ca.cos(delta), ca.sin(delta)
-    # (x_i, y_i, steer, cos, sin, static load, ΔF_z, tire, demanded F_x, road μ): fl, fr, rl, rr
+    # (x_i, y_i, steer, cos, sin, static load, ΔF_z, tire, demanded F_x, road μ, F_x cap):
+    # fl, fr, rl, rr
     wheels = (
-        (p.lf, t2, delta, cd, sd, Fz0f, -dz_long - dz_lat_f, p.front, fx_front, e[2]),
-        (p.lf, -t2, delta, cd, sd, Fz0f, -dz_long + dz_lat_f, p.front, fx_front, e[3]),
-        (-p.lr, t2, 0.0, 1.0, 0.0, Fz0r, dz_long - dz_lat_r, p.rear, fx_rear, e[4]),
-        (-p.lr, -t2, 0.0, 1.0, 0.0, Fz0r, dz_long + dz_lat_r, p.rear, fx_rear, e[5]),
+        (p.lf, t2, delta, cd, sd, Fz0f, -dz_long - dz_lat_f, p.front, fx_front, e[2],
+         p.long_usage_max),
+        (p.lf, -t2, delta, cd, sd, Fz0f, -dz_long + dz_lat_f, p.front, fx_front, e[3],
+         p.long_usage_max),
+        (-p.lr, t2, 0.0, 1.0, 0.0, Fz0r, dz_long - dz_lat_r, p.rear, fx_rear, e[4],
+         p.rear_usage_max),
+        (-p.lr, -t2, 0.0, 1.0, 0.0, Fz0r, dz_long + dz_lat_r, p.rear, fx_rear, e[5],
+         p.rear_usage_max),
     )
     Fx_b = Fy_b = Mz = 0.0
-    for xi, yi, steer, cs, sn, Fz0, dFz, tire, fx_dem, road_mu in wheels:
+    for xi, yi, steer, cs, sn, Fz0, dFz, tire, fx_dem, road_mu, usage in wheels:
         Fz = ca.fmax(Fz0 + dFz, 0.05 * Fz0)
-        vxw = ca.fmax(vx - om * yi, p.v_min_guard)
-        alpha = steer - ca.atan((vy + om * xi) / vxw)
+        # slip angle in the wheel's own frame: α = −atan(v_wy / max(v_wx, guard)); equal to
+        # δ − atan(v_y,w / v_x,w) whenever the wheel rolls faster than the guard, and 0 for
+        # a wheel at rest however it is steered (no force from a turned wheel at standstill)
+        u_w, v_w = vx - om * yi, vy + om * xi
+        alpha = -ca.atan((v_w * cs - u_w * sn) / ca.fmax(u_w * cs + v_w * sn, p.v_min_guard))
         Fy0, mu = lateral_force(tire, Fz0, alpha, Fz, road_mu)
         f_max = mu * Fz
-        fx_cap = p.long_usage_max * f_max
+        fx_cap = usage * f_max
         Fx = ca.fmin(ca.fmax(fx_dem - p.f_roll * Fz * sgn, -fx_cap), fx_cap)
         Fy = Fy0 * ca.sqrt(1.0 - (Fx / f_max) ** 2)
         fxb = Fx * cs - Fy * sn

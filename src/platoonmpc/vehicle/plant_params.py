@@ -17,7 +17,10 @@ drag are the nominal C_roll and C_d. The values and their sources:
   p_Dy2 = −0.1 (Pacejka, *Tire and Vehicle Dynamics*, 3rd ed., 2012, Sec. 4.3: C ≈ 1.3
   for side force; the MF-Tyre example tyre of its Appendix 3, 205/60R15, has
   K_yα/F_z0 ≈ 15 /rad and a cornering-stiffness load peak p_Ky2 ≈ 1.7, which we keep).
-* ABS/TCS: a wheel's longitudinal force uses at most 95 % of its friction ellipse.
+* ABS: a front wheel's longitudinal force uses at most 95 % of its friction ellipse;
+  EBD/TCS keep a rear wheel's at 80 %, so that the rear axle keeps 60 % of its lateral
+  grip under full braking or full drive (yaw stability: without it a full brake in a
+  curve saturates the unloaded rear axle and the car oversteers).
 * Drive on the rear axle: the nominal motor law (C_m1 − C_m2 v) D, capped by a 100 kW
   power limit (a 1.3 t saloon of 100 kW, ≈ 77 W/kg).
 * Brakes: progressive pedal map, slope 8.8 kN at small |D| (the nominal gain
@@ -87,7 +90,11 @@ class PlantParams(Frozen):
     front: TireParams = TireParams(cornering_stiffness=5.0e4)
     rear: TireParams = TireParams(cornering_stiffness=5.75e4)
     long_usage_max: float = Field(
-        0.95, gt=0.3, le=1.0, description="ABS/TCS: max |F_x| / (mu F_z) per wheel [-]")
+        0.95, gt=0.3, le=1.0, description="ABS: max |F_x| / (mu F_z) per front wheel [-]")
+    rear_usage_max: float = Field(
+        0.8, gt=0.3, le=1.0, description="EBD/TCS: max |F_x| / (mu F_z) per rear wheel [-]; "
+        "below the front's, so that the rear keeps lateral grip (yaw stability) under "
+        "full braking or full drive")
     drive_force_max: float = Field(1.0e4, gt=0, le=1e6, description="F_d0 at D = 1, v = 0 [N]")
     drive_force_slope: float = Field(60.0, ge=0, le=1e4, description="F_d1 [N s/m]")
     drive_power_max: float = Field(1.0e5, gt=1e3, le=1e7, description="P_max [W]")
