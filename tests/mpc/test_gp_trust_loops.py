@@ -46,3 +46,26 @@ def test_fires_on_an_outside_car_and_the_loop_stays_safe(scenario, monkeypatch):
     c = res.counters[0]
     assert c["gp_distrust_episodes"] >= 1 and c["gp_distrust_steps"] >= 0.2 * m["steps"]
     assert m["qp_failures"] == 0 and m["lane_violations"] == 0
+
+
+@pytest.mark.parametrize("scenario", ["single-lap", "single-braking"])
+def test_with_an_estimated_state_quiet_on_the_bundled_plant_firing_on_an_outside_car(
+        scenario, monkeypatch):
+    """RTK-class sensors and the car's EKF: the test counts the estimate's covariance
+    (Context.state_cov, gp_trust module notes). Without it the shipped GP was distrusted
+    on nearly every step of an RTK-sensed run on the very plant it was trained on."""
+    from platoonmpc.estimation.sensors import SensorConfig
+
+    monkeypatch.syspath_prepend(str(SIM_TESTS))
+    sensing = SensorConfig().model_dump(mode="json")
+    for plant, quiet in ((None, True), ("outside_plant:SoftCar", False)):
+        sc = {"sensing": sensing} if plant is None else {"sensing": sensing, "plant": plant}
+        run = load_run_config(scenario_file(scenario)).replace(
+            scenario=sc, controller={"gp": {"enabled": True}})
+        res = simulate(run, progress=False)
+        m, c = run_metrics(res, run), res.counters[0]
+        if quiet:
+            assert c["gp_distrust_steps"] == 0
+        else:
+            assert c["gp_distrust_episodes"] >= 1
+        assert m["qp_failures"] == 0 and m["lane_violations"] == 0

@@ -105,4 +105,4 @@ class MpccController(RecedingHorizonController):
             self.xbar, self.ubar = xbar, ubar
             u, slack = ubar[0], sol.slack
         return self._result(t, t_start, worst, u, slack, errors, tight, margin,
-                            (qp_ms, build_ms, iters, gp_ms))
+                            (qp_ms, build_ms, iters, gp_ms), state_cov=ctx.state_cov)

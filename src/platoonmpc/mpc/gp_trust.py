@@ -37,6 +37,20 @@ after a step whose QP failed (the fallback command is not the plan's), or where 
 is faded (v_x below the top of the low-speed band: the GP says nothing there and the
 kinematic blend's errors are not its variance's).
 
+**Estimated state.** When the controller is handed a state *estimate* (a car with its own
+sensors and state estimator, ``Context.state_cov`` = the estimator's covariance P of
+``[X, Y, ψ, v_x, v_y, ω]``), the innovation carries the estimate's error twice: in the
+state the prediction starts from and in the one it is compared with. S then adds
+2 P_vv (P's velocity block, full 3 × 3) in place of ``gp.initial_std``'s diagonal: the
+estimate's error now, carried over one step by Ā's velocity block (I + T_s ∂f/∂v,
+taken as I), and at the next step (its P, taken as this step's). Both approximations,
+and leaving out that successive estimates' errors are correlated (which makes the
+difference smaller), make S larger, the test more tolerant: with noise the test can only
+see the GP's errors as far as they stand out of the estimator's. (Leave ``gp.initial_std``
+at 0 with an estimator: its propagated part is in the layer's Σ_x,1 and would count
+twice.) Without this, an RTK-sensed platoon distrusts the shipped GP on 589 of 600 steps
+of ``plf-speed-change``, every car.
+
 **While distrusted** (``action``):
 
 * ``"nominal"`` (default): the GP mean is off (``GpLayer.mean_enabled``: the QP's
@@ -229,7 +243,7 @@ class GpTrust:
         self._pred: tuple | None = None    # (ŷ_nom, S without the GP's variance) of next step
 
     def update(self, t: float, y: np.ndarray, tight, plan_next: np.ndarray | None,
-               u: np.ndarray, v_x: float) -> bool:
+               u: np.ndarray, v_x: float, state_cov: np.ndarray | None = None) -> bool:
         """One step: test the measured velocities against the last prediction, set the
         layer's mode for the next step and predict the next velocities.
 
@@ -248,6 +262,9 @@ class GpTrust:
             The command applied now, (D, δ).
         v_x : float
             This step's measured v_x [m/s] (no prediction below the GP's band).
+        state_cov : ndarray (6, 6), optional
+            Covariance of this step's measured state when it is an estimate (module notes,
+            *Estimated state*); None: Σ_0 of ``gp.initial_std``.
 
         Returns
         -------
@@ -273,7 +290,7 @@ class GpTrust:
                 d0, d1, d2 = S[0][0], S[1][1], S[2][2]
                 row = (q, g0 * g0 / d0, g1 * g1 / d1, g2 * g2 / d2,
                        e0 * e0 / d0, e1 * e1 / d1, e2 * e2 / d2)
-        self._predict(block, plan_next, u, v_x)   # with this step's mode, before it changes
+        self._predict(block, plan_next, u, v_x, state_cov)   # this step's mode, before it changes
         self._decide(t, self.window.push(row))
         return distrusted_now
 
@@ -302,7 +319,7 @@ class GpTrust:
         top = self.settings.max_inflation
         lay.var_scale[:] = [min(max(r, 1.0), top) for r in self.window.ratios(self._nominal)]
 
-    def _predict(self, block: list, plan_next, u, v_x: float) -> None:
+    def _predict(self, block: list, plan_next, u, v_x: float, state_cov=None) -> None:
         """The nominal prediction of the next velocities and the part of S that is not the
         GP's one-step variance; the GP is probed at the step taken (next layer call)."""
         if plan_next is None or not v_x >= self._v_full:
@@ -319,5 +336,8 @@ class GpTrust:
         # next measurement; the GP's variance is the probe's
         b, s0 = block[2 * NY:], self._s0
         S = ((b[0] + s0[0], b[1], b[2]), (b[3], b[4] + s0[1], b[5]), (b[6], b[7], b[8] + s0[2]))
+        if state_cov is not None:   # an estimate: its error now (propagated) and next time
+            P = np.asarray(state_cov, float)[3:6, 3:6]
+            S = tuple(tuple(S[i][j] + 2.0 * float(P[i, j]) for j in range(NY)) for i in range(NY))
         lay.set_probe(u)
         self._pred = (y, S)

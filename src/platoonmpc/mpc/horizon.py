@@ -80,6 +80,12 @@ class Context:
         front car (rear-end row inactive).
     lane_margin : ndarray (N+1,) or None
         Lateral tightening Δ_lat,t [m] of the lane slab (III-B.2); None = 0.
+    state_cov : ndarray (6, 6) or None
+        Covariance of the measured state handed to :meth:`step` when it is an estimate
+        (the car's state estimator's ``P`` block of ``[X, Y, ψ, v_x, v_y, ω]``); the GP
+        trust test then counts the estimate's error in its innovations
+        (:mod:`~platoonmpc.mpc.gp_trust`). None: the state is measured as configured
+        (``gp.initial_std``).
     """
 
     reference: object
@@ -87,6 +93,7 @@ class Context:
     front_s: np.ndarray | None = None
     front_sigma: np.ndarray | None = None
     lane_margin: np.ndarray | None = None
+    state_cov: np.ndarray | None = None
 
 
 @dataclass
@@ -356,7 +363,8 @@ class RecedingHorizonController:
         return "brake", np.array([D, np.clip(prev[1], -p.delta_max, p.delta_max), 0.0])
 
     def _result(self, t: float, t_start: float, status: QpStatus, u, slack, errors,
-                tight: Tightening | None, margin: np.ndarray, times) -> StepResult:
+                tight: Tightening | None, margin: np.ndarray, times,
+                state_cov: np.ndarray | None = None) -> StepResult:
         """Apply ``u`` (None: the optimisation failed, fall back) and report the step.
 
         Parameters
@@ -396,7 +404,7 @@ class RecedingHorizonController:
         if self.gp_trust is not None and tight is not None:   # the GP trust test (gp_trust.py)
             x0, tr = self.xbar[0], self.gp_trust
             distrust = float(tr.update(t, x0[3:6], tight, None if fallback else self.xbar[1, 3:6],
-                                       u, float(x0[3])))
+                                       u, float(x0[3]), state_cov=state_cov))
             nis = tr.window.mean
             self.counters["gp_distrust_steps"] = tr.distrust_steps
             self.counters["gp_distrust_episodes"] = tr.episodes

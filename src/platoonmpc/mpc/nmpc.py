@@ -273,4 +273,4 @@ class NmpcController(RecedingHorizonController):
             self.xbar[1:], self.ubar[:], self.sig[:] = x, u_plan, sig
             u, slack = self.ubar[0], np.where(sig > SLACK_FLOOR, sig, 0.0)
         return self._result(t, t_start, status, u, slack, errors, tight, margin,
-                            (solve_ms, 0.0, iters, gp_ms))
+                            (solve_ms, 0.0, iters, gp_ms), state_cov=ctx.state_cov)
