@@ -41,7 +41,7 @@ from ..sim.scenario import RunConfig
 from ..sim.simulator import StepRecord, build_car, build_road, lane_change_reference, positions
 from ..threads import blas_threads
 from .keys import Keys, config_digest
-from .session import open_session
+from .session import open_session, publisher
 from .wire import Kind, WireError, decode, encode_report, encode_step, encode_v2v
 
 __all__ = ["CarProcess", "NetError", "MODES"]
@@ -125,8 +125,8 @@ class CarProcess:
                        for j in self.graph.senders_of(self.id)]
         self._subs.append(s.liveliness().declare_subscriber(keys.car_alive("*"), self._on_car,
                                                             history=True))
-        self._v2v_pub = s.declare_publisher(keys.v2v(self.id))
-        self._report = s.declare_publisher(keys.report(self.id))
+        self._v2v_pub = publisher(s, keys.v2v(self.id), block=self.mode == "lockstep")
+        self._report = publisher(s, keys.report(self.id))
         started = False
         t_hello = 0.0
         t_last = time.monotonic()

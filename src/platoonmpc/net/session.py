@@ -15,7 +15,8 @@ import socket
 
 from ..errors import ConfigError
 
-__all__ = ["LOOPBACK", "free_port", "session_config", "open_session", "check_endpoint"]
+__all__ = ["LOOPBACK", "free_port", "session_config", "open_session", "check_endpoint",
+           "publisher"]
 
 LOOPBACK = "127.0.0.1"
 
@@ -66,3 +67,14 @@ def open_session(*, listen: list[str] = (), connect: list[str] = ()):
     except zenoh.ZError as err:
         raise ConfigError(f"zenoh: cannot open a session (listen {list(listen)}, connect "
                           f"{list(connect)}): {err}") from None
+
+
+def publisher(session, key: str, *, block: bool = True):
+    """A publisher on ``key``, sent at once (``express``: no batching, the samples are
+    small and late ones are useless). ``block``: wait when the link is congested rather
+    than drop (the world's ticks, the reports, lockstep's V2V, which must not be lost);
+    real time's V2V may be dropped, as a radio would lose it."""
+    import zenoh
+
+    cc = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
+    return session.declare_publisher(key, congestion_control=cc, express=True)

@@ -41,7 +41,7 @@ from ..sim.simulator import SimResult, World
 from ..vehicle.params import VehicleParams
 from .car_process import MODES, NetError
 from .keys import Keys, config_digest
-from .session import open_session
+from .session import open_session, publisher
 from .wire import Kind, Report, WireError, decode, encode_tick
 
 __all__ = ["RemoteCar", "WorldProcess"]
@@ -143,7 +143,7 @@ class WorldProcess:
         self._subs = [s.declare_subscriber(keys.report("*"), self._on_report),
                       s.liveliness().declare_subscriber(keys.car_alive("*"), self._on_alive,
                                                         history=True)]
-        self._pubs = [s.declare_publisher(keys.tick(i)) for i in range(n)]
+        self._pubs = [publisher(s, keys.tick(i)) for i in range(n)]
         self._token = s.liveliness().declare_token(keys.world_alive)
         try:
             self._pump_until(lambda: all(self.nonce), self.join_s,
