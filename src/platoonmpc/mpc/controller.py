@@ -18,6 +18,7 @@ controller here (:class:`~platoonmpc.mpc.horizon.RecedingHorizonController`).
 
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
@@ -76,6 +77,7 @@ class MpccController(RecedingHorizonController):
             self.problem.P_rows[:, P_FRIC] = tight.friction_margin
         xbar, ubar = self.xbar.copy(), self.ubar.copy()
         worst, qp_ms, build_ms, iters, sol = QpStatus.SOLVED, 0.0, 0.0, 0, None
+        solver_ms = 0.0
         self.solver.advance()  # a new control step: warm starts move one stage
         for k in range(cfg.sqp_passes):
             tb = time.perf_counter()
@@ -92,6 +94,7 @@ class MpccController(RecedingHorizonController):
                 build_ms += 1e3 * (time.perf_counter() - tb)
                 sol = self.solver.solve(qp)
             qp_ms += sol.solve_ms
+            solver_ms += float(sol.info.get("solver_ms", math.nan))
             iters += max(sol.iterations, 0)
             worst = max(worst, sol.status)
             if sol.status != QpStatus.SOLVED:
@@ -105,4 +108,5 @@ class MpccController(RecedingHorizonController):
             self.xbar, self.ubar = xbar, ubar
             u, slack = ubar[0], sol.slack
         return self._result(t, t_start, worst, u, slack, errors, tight, margin,
-                            (qp_ms, build_ms, iters, gp_ms), state_cov=ctx.state_cov)
+                            (qp_ms, build_ms, iters, gp_ms), state_cov=ctx.state_cov,
+                            qp_solver_ms=solver_ms)

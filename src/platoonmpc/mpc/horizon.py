@@ -123,7 +123,9 @@ class StepResult:
     s0, e_c, e_l : float
         Progress [m] of the measured car and its contouring/lag errors [m].
     timings : dict
-        ``step_ms``, ``qp_ms``, ``build_ms``, ``gp_ms``; ``qp_iter`` solver iterations;
+        ``step_ms``, ``qp_ms`` (the QP back-end calls' wall time), ``qp_solver_ms`` (the
+        solver's own reported time within them; NaN where a back-end reports none, and for
+        the NLP), ``build_ms``, ``gp_ms``; ``qp_iter`` solver iterations;
         ``cov_saturations`` capped covariance / progress-σ entries of this step (0 with the
         GP off unless a front σ was capped); ``gp_distrust`` 1.0 if this step ran with the
         GP distrusted (:mod:`~platoonmpc.mpc.gp_trust`), ``gp_nis`` the trust window's
@@ -364,7 +366,8 @@ class RecedingHorizonController:
 
     def _result(self, t: float, t_start: float, status: QpStatus, u, slack, errors,
                 tight: Tightening | None, margin: np.ndarray, times,
-                state_cov: np.ndarray | None = None) -> StepResult:
+                state_cov: np.ndarray | None = None,
+                qp_solver_ms: float = math.nan) -> StepResult:
         """Apply ``u`` (None: the optimisation failed, fall back) and report the step.
 
         Parameters
@@ -381,6 +384,8 @@ class RecedingHorizonController:
             As returned by :meth:`_bounds`.
         times : tuple
             ``(qp_ms, build_ms, qp_iter, gp_ms)``.
+        qp_solver_ms : float
+            The solver's own time in this step's QPs [ms] (NaN: not reported).
         """
         fallback = ""
         if u is None:
@@ -409,7 +414,7 @@ class RecedingHorizonController:
             self.counters["gp_distrust_steps"] = tr.distrust_steps
             self.counters["gp_distrust_episodes"] = tr.episodes
         timings = {"step_ms": 1e3 * (time.perf_counter() - t_start), "qp_ms": qp_ms,
-                   "build_ms": build_ms, "qp_iter": iters, "gp_ms": gp_ms,
+                   "qp_solver_ms": qp_solver_ms, "build_ms": build_ms, "qp_iter": iters, "gp_ms": gp_ms,
                    "cov_saturations": self._saturated, "gp_distrust": distrust, "gp_nis": nis}
         cov = gap = None
         if tight is not None:

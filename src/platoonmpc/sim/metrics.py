@@ -61,6 +61,7 @@ def compute_metrics(log: dict, counters: dict, reference, params: VehicleParams,
         "step_ms_p99": float(np.percentile(step, 99)),
         "qp_ms_median": float(np.median(qp)),
         "qp_ms_p99": float(np.percentile(qp, 99)),
+        **_solver_times(log),
         "qp_iter_median": float(np.median(log["qp_iter"])),
         "qp_iter_max": int(np.max(log["qp_iter"])),
         "distance_m": float(log["s"][-1] - log["s"][0]),
@@ -70,3 +71,14 @@ def compute_metrics(log: dict, counters: dict, reference, params: VehicleParams,
         "gp_ms_median": float(np.median(log["gp_ms"])),
         "gp_ms_p99": float(np.percentile(log["gp_ms"], 99)),
     }
+
+
+def _solver_times(log: dict) -> dict:
+    """Median and p99 of the QP solver's own reported time [ms] (``qp_solver_ms``; None
+    when the back-end reports none, or for the NLP)."""
+    x = np.asarray(log.get("qp_solver_ms", ()), float)
+    x = x[np.isfinite(x)]
+    if x.size == 0:
+        return {"qp_solver_ms_median": None, "qp_solver_ms_p99": None}
+    return {"qp_solver_ms_median": float(np.median(x)),
+            "qp_solver_ms_p99": float(np.percentile(x, 99))}

@@ -46,10 +46,11 @@ from .plants import make_plant
 from .scenario import RunConfig
 
 SERIES = ("t", "X", "Y", "phi", "vx", "vy", "omega", "D", "delta", "v_theta", "s", "e_c", "e_l",
-          "s_ref", "v_ref", "slack_max", "qp_status", "fallback", "qp_iter", "qp_ms", "build_ms",
+          "s_ref", "v_ref", "slack_max", "qp_status", "fallback", "qp_iter", "qp_ms",
+          "qp_solver_ms", "build_ms",
           "step_ms", "gp_ms", "tight_lane_max_m", "tight_gap_max_m", "s_front", "sigma_front",
           "heard", "regime", "gap_ref", "est_err_pos_m", "est_err_psi_rad", "est_err_vx_mps", "est_ms")
-TIMING_KEYS = ("qp_iter", "qp_ms", "build_ms", "step_ms", "gp_ms")
+TIMING_KEYS = ("qp_iter", "qp_ms", "qp_solver_ms", "build_ms", "step_ms", "gp_ms")
 """The controller timings a log row keeps (``StepResult.timings``)."""
 _FALLBACK = {"": 0, "shifted": 1, "brake": 2}
 
