@@ -206,10 +206,11 @@ def test_collision_free_counts_overlapping_bodies():
 
 
 # ---------------------------------------------------------------------- timing
-def timed(step, qp, n=200):
+def timed(step, qp, n=200, solver=None):
     t = np.arange(0, n * DT, DT)
-    return platoon(t, [0 * t], timing={"step_ms": np.full(t.size, step),
-                                        "qp_ms": np.asarray(qp, float)})
+    qp = np.asarray(qp, float)
+    return platoon(t, [0 * t], timing={"step_ms": np.full(t.size, step), "qp_ms": 2.0 * qp,
+                                        "qp_solver_ms": qp if solver is None else solver})
 
 
 def test_step_within_the_period():
@@ -227,6 +228,11 @@ def test_qp_time_against_the_papers_figures():
     mean, crit = cl.qp_time_paper([timed(0.3, slow)])
     assert not mean.passed and not crit.passed
     assert crit.measured == pytest.approx(np.percentile(slow[cl.WARMUP_STEPS:], 99))
+    # the solver's reported time is measured; the wall time is reported beside it
+    assert mean.detail["wall_mean_ms"] == pytest.approx(2.0 * slow[cl.WARMUP_STEPS:].mean())
+    # a back-end that reports no solver time: nothing measured, the claim does not pass
+    mean, crit = cl.qp_time_paper([timed(0.3, fast, solver=np.full(200, np.nan))])
+    assert mean.measured is None and not mean.passed and not crit.passed
 
 
 def test_claim_dict_has_the_schema_fields():

@@ -207,17 +207,23 @@ def _timing_html(runs: dict) -> str:
         if key in runs:
             lg = runs[key].run.logs()
             st, qp = cl.pooled([lg], "step_ms"), cl.pooled([lg], "qp_ms")
+            sv = cl.pooled([lg], "qp_solver_ms")
+            sv = sv[np.isfinite(sv)]
+            solver = [float(sv.mean()), float(np.percentile(sv, 99))] if sv.size else \
+                [float("nan")] * 2
             rows.append({"label": key, "values": [
                 float(np.median(st)), float(np.percentile(st, 99)), float(st.max()),
-                float(qp.mean()), float(np.percentile(qp, 99)), float(qp.max())]})
+                float(qp.mean()), float(np.percentile(qp, 99)), float(qp.max()), *solver]})
     return table_html({"title": "per run, all cars pooled (first steps left out) [ms]",
-                   "columns": ["step median", "step p99", "step max", "QP mean", "QP p99",
-                               "QP max"], "rows": rows,
+                   "columns": ["step median", "step p99", "step max", "QP call mean",
+                               "QP call p99", "QP call max", "solver mean", "solver p99"],
+                   "rows": rows,
                    "note": "QP: the back-end call's wall time (data in, DAQP with the "
                            "factorisation and row checks, the solution out); step: the "
                            "whole controller step; on this machine, shared with other work "
-                           "(its load average is in claims.json, meta). platoonmpc bench "
-                           "times the solver's own share separately."})
+                           "(its load average is in claims.json, meta); solver: DAQP's own "
+                           "reported solve time within the call (0 on a step with no solver "
+                           "call)."})
 
 
 def _ablation_sections(runs, tables, fig, rel) -> list:
