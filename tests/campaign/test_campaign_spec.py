@@ -152,6 +152,7 @@ def test_axes_set_the_configuration():
 
 
 def test_a_point_that_is_no_valid_run_names_the_run():
-    with pytest.raises(ConfigError, match=r"run 0 \{'radar_noise': 2.0\}: axis radar_noise: .*one car"):
+    with pytest.raises(ConfigError,
+                       match=r"run 0 \{'radar_noise': 2.0\}: axis radar_noise: .*one car"):
         plan_runs(build(CampaignSpec, {"name": "x", "scenario": "single-cruise",
                                        "grid": {"radar_noise": [2.0]}}))

@@ -117,7 +117,8 @@ def _row(task: dict, attempts: int, wall_s: float, metrics: dict | None,
 @contextmanager
 def dask_client(scheduler: str | None, workers: int | None) -> Iterator[Any]:
     """A client of the cluster at ``scheduler``, or of an embedded LocalCluster
-    (``workers`` processes of one thread, on 127.0.0.1, no dashboard)."""
+    (``workers`` processes of one thread; every server, the scheduler's HTTP/dashboard
+    port included, on 127.0.0.1, the HTTP port a free one)."""
     from distributed import Client, LocalCluster
 
     if scheduler is not None:
@@ -131,8 +132,9 @@ def dask_client(scheduler: str | None, workers: int | None) -> Iterator[Any]:
             client.close()
         return
     with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                      host="127.0.0.1", dashboard_address=None, env=dict(WORKER_ENV),
-                      silence_logs=logging.ERROR) as cluster, Client(cluster) as client:
+                      host="127.0.0.1", dashboard_address="127.0.0.1:0",
+                      env=dict(WORKER_ENV), silence_logs=logging.ERROR) as cluster, \
+            Client(cluster) as client:
         yield client
 
 
