@@ -17,7 +17,8 @@ def test_a_run_whose_worker_dies_is_run_again(tmp_path):
             "grid": {"cars": [2], "seed": [1, 2, 3]}}
     (tmp_path / "dying.json").write_text(json.dumps(spec))
     marker = tmp_path / "died"
-    env = dict(os.environ, DYING_PLANT_MARKER=str(marker),
+    # two plants per run, one worker: the second run's first plant kills the worker
+    env = dict(os.environ, DYING_PLANT_MARKER=str(marker), DYING_PLANT_AT="3",
                PYTHONPATH=os.pathsep.join([str(HERE), os.environ.get("PYTHONPATH", "")]))
     proc = subprocess.run([sys.executable, "-m", "platoonmpc", "campaign",
                            str(tmp_path / "dying.json"), "--out", str(tmp_path / "out"),
@@ -27,6 +28,11 @@ def test_a_run_whose_worker_dies_is_run_again(tmp_path):
     summary = json.loads(proc.stdout)
     assert marker.is_file()                                  # a worker did die
     assert summary["runs"] == 3 and summary["failed"] == 0
-    table = pd.read_parquet(tmp_path / "out" / "results")
+    results = tmp_path / "out" / "results"
+    table = pd.read_parquet(results).set_index("run_id")
     assert len(table) == 3 and (table.status == "ok").all()
     assert sorted(table.attempts) == [1, 1, 2]               # the killed run, started twice
+    died_at = marker.stat().st_mtime_ns
+    before = [r for r in table.index
+              if (results / f"part-{r}.parquet").stat().st_mtime_ns < died_at]
+    assert len(before) == 1 and table.attempts[before[0]] == 1  # written before, kept
