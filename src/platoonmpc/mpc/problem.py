@@ -32,7 +32,7 @@ class MpccProblem:
 
     def __init__(self, params: VehicleParams, cfg: MpccConfig, residual: Residual | None = None):
         self.cfg, self.params = cfg, params
-        self.stage = st.StageData(params, cfg, residual)
+        self.stage = st.stage_data(params, cfg, residual)
         self.dims = self.stage.dims
         self.qp = OcpQp(self.dims)
         N = cfg.N

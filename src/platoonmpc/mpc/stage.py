@@ -58,6 +58,8 @@ stage's outputs once).
 
 from __future__ import annotations
 
+from collections import OrderedDict
+
 import casadi as ca
 import numpy as np
 
@@ -266,3 +268,31 @@ class StageData:
         out = np.asarray(self.fn(P))
         n = out.shape[1]
         return {k: out[sl].T.reshape((n,) + shape) for k, (sl, shape) in self.layout.items()}
+
+
+_STAGE_CACHE: "OrderedDict[tuple[str, str], StageData]" = OrderedDict()
+_STAGE_CACHE_SIZE = 16
+
+
+def stage_data(params: VehicleParams, cfg: MpccConfig,
+               residual: Residual | None = None) -> StageData:
+    """The :class:`StageData` of ``(params, cfg)``, built once per process and shared.
+
+    Building it (the symbolic stage, its common subexpressions, the compiled map's cache
+    key) costs ≈ 0.35 s, most of a controller's construction; a platoon of N cars with the
+    same car and configuration, or a campaign worker's thousand runs, build it once. It is
+    immutable once built (its functions allocate their outputs), so controllers can share
+    it. With a symbolic ``residual`` (a closure, not comparable) it is built anew.
+    """
+    if residual is not None:
+        return StageData(params, cfg, residual)
+    key = (params.model_dump_json(), cfg.model_dump_json())
+    data = _STAGE_CACHE.get(key)
+    if data is None:
+        data = _STAGE_CACHE[key] = StageData(params, cfg)
+        while len(_STAGE_CACHE) > _STAGE_CACHE_SIZE:
+            _STAGE_CACHE.popitem(last=False)
+    else:
+        _STAGE_CACHE.move_to_end(key)
+    return data
+
