@@ -88,7 +88,10 @@ def test_ctrl_c_during_bench_is_one_line_and_exit_130():
     assert proc.returncode == 130, err
     # before it, the bench's own log (a back-end's failed steps) may have printed
     assert "interrupted" in err[-1] and not any("interrupted" in ln for ln in err[:-1]), err
-    assert "Traceback" not in "\n".join(err) and stdout == ""
+    # nothing of the benchmark on stdout; OSQP's C library prints one line of its own when
+    # the Ctrl-C lands inside its solve (the back-end then hands the signal on)
+    assert "Traceback" not in "\n".join(err)
+    assert [ln for ln in stdout.splitlines() if ln.strip() != "Solver interrupted"] == []
 
 
 def test_ctrl_c_during_gp_collect_leaves_no_file(tmp_path):

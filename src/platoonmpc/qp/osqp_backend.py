@@ -9,6 +9,7 @@ from the previous primal-dual pair; solutions are polished.
 
 from __future__ import annotations
 
+import signal
 import time
 
 import numpy as np
@@ -172,4 +173,11 @@ class OsqpSolver(QpSolver):
             self._prob = prob
         else:
             self._prob.update(q=self._q, l=self._l, u=self._u, Px=Px, Ax=Ax)
-        return self._prob.solve(raise_error=False)
+        res = self._prob.solve(raise_error=False)
+        if res.info.status_val == osqp.SolverStatus.OSQP_SIGINT:
+            # OSQP listens for Ctrl-C during a solve and consumes it: finish this step's
+            # QP, then hand the signal on to the process's handler (a closed loop then
+            # stops at its next step, platoonmpc.interrupt; otherwise KeyboardInterrupt)
+            res = self._prob.solve(raise_error=False)
+            signal.raise_signal(signal.SIGINT)
+        return res
