@@ -230,6 +230,12 @@ def test_qp_time_against_the_papers_figures():
     assert crit.measured == pytest.approx(np.percentile(slow[cl.WARMUP_STEPS:], 99))
     # the solver's reported time is measured; the wall time is reported beside it
     assert mean.detail["wall_mean_ms"] == pytest.approx(2.0 * slow[cl.WARMUP_STEPS:].mean())
+    # steps without a solver call (0) are left out of the solver's statistics
+    with_idle = np.r_[np.zeros(100), np.full(100, 0.2)]
+    mean, crit = cl.qp_time_paper([timed(0.3, with_idle)])
+    assert mean.measured == pytest.approx(0.2) and not mean.passed
+    assert mean.detail["no_solver_call_fraction"] == pytest.approx(
+        np.mean(with_idle[cl.WARMUP_STEPS:] == 0.0))
     # a back-end that reports no solver time: nothing measured, the claim does not pass
     mean, crit = cl.qp_time_paper([timed(0.3, fast, solver=np.full(200, np.nan))])
     assert mean.measured is None and not mean.passed and not crit.passed

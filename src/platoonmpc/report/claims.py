@@ -358,14 +358,17 @@ def step_within_period(runs: Sequence[Sequence[dict]], Ts: float) -> Claim:
 
 def qp_time_paper(runs: Sequence[Sequence[dict]]) -> list[Claim]:
     """The paper's QP times: the QP solver's own reported time (``qp_solver_ms``, what a
-    solver's statistics give: the figure the paper quotes from its solver), all cars
-    pooled: mean ≤ 0.04 ms ('about 0.04 ms on average') and p99 ≤ 0.08 ms ('less than
-    0.08 ms in the most critical cases'; the p99 rather than the maximum, which a
-    time-shared machine's preemptions dominate). The back-end call's wall time
-    (``qp_ms``: data in, Cholesky factor of H, row checks, the solver, the solution out)
-    is reported beside it in the details: it is what the controller step pays."""
-    v = pooled(runs, "qp_solver_ms")
-    v = v[np.isfinite(v)]
+    solver's statistics give: the figure the paper quotes from its solver) over the steps
+    whose QP needed the solver, all cars pooled: mean ≤ 0.04 ms ('about 0.04 ms on
+    average') and p99 ≤ 0.08 ms ('less than 0.08 ms in the most critical cases'; the p99
+    rather than the maximum, which a time-shared machine's preemptions dominate). A step
+    whose unconstrained minimiser violates no row has no solver call (its 0 would make
+    the mean meaningless): the share of such steps is in the details, and so is the back-end
+    call's wall time (``qp_ms``: data in, Cholesky factor of H, row checks, the solver,
+    the solution out), which is what the controller step pays. No step with a solver call:
+    nothing measured, the claims do not pass."""
+    v_all = pooled(runs, "qp_solver_ms")
+    v = v_all[v_all > 0.0]
     w = pooled(runs, "qp_ms")
     if v.size == 0:
         stats = {"mean": None, "p99": None}
@@ -373,7 +376,8 @@ def qp_time_paper(runs: Sequence[Sequence[dict]]) -> list[Claim]:
         stats = {"mean": float(v.mean()), "p99": float(np.percentile(v, 99))}
     detail = {"median_ms": _f(np.median(v)) if v.size else None,
               "max_ms": _f(v.max()) if v.size else None, "steps": int(v.size),
-              "no_solver_call_fraction": _f(np.mean(v == 0.0)) if v.size else None,
+              "steps_total": int(v_all.size),
+              "no_solver_call_fraction": _f(np.mean(v_all == 0.0)) if v_all.size else None,
               "wall_mean_ms": _f(w.mean()) if w.size else None,
               "wall_median_ms": _f(np.median(w)) if w.size else None,
               "wall_p99_ms": _f(np.percentile(w, 99)) if w.size else None,
@@ -387,8 +391,9 @@ def qp_time_paper(runs: Sequence[Sequence[dict]]) -> list[Claim]:
             ("qp-time-critical", "p99", PAPER_QP_CRITICAL_MS, "p99")):
         m = stats[stat]
         out.append(Claim(id=cid, figure="Sec. IV", paper=PAPER["qp-time"], unit="ms",
-                         claim=f"{what} of the QP solver's reported time, every car of "
-                               f"the Figs. 2–5 runs pooled, within the paper's figure",
+                         claim=f"{what} of the QP solver's reported time on the steps "
+                               f"that call it, every car of the Figs. 2–5 runs pooled, "
+                               f"within the paper's figure",
                          measured=m, threshold=f"≤ {limit:g} ms",
                          passed=m is not None and m <= limit, detail=detail))
     return out
