@@ -41,7 +41,7 @@ kinematic blend's errors are not its variance's).
 sensors and state estimator, ``Context.state_cov`` = the estimator's covariance P of
 ``[X, Y, ψ, v_x, v_y, ω]``), the innovation carries the estimate's error twice: in the
 state the prediction starts from and in the one it is compared with. S then adds
-2 P_vv (P's velocity block, full 3 × 3) in place of ``gp.initial_std``'s diagonal: the
+2 P_vv (P's velocity block, full 3 × 3), which stands for ``gp.initial_std``: the
 estimate's error now, carried over one step by Ā's velocity block (I + T_s ∂f/∂v,
 taken as I), and at the next step (its P, taken as this step's). Both approximations,
 and leaving out that successive estimates' errors are correlated (which makes the
