@@ -330,6 +330,11 @@ class StateEstimator:
         return self._hist[-1].P.copy()
 
     @property
+    def P_hat(self) -> np.ndarray:
+        """The covariance (6, 6) of :attr:`x_hat` (a copy of that block of :attr:`P_`)."""
+        return self._hist[-1].P[:NX, :NX].copy()
+
+    @property
     def x_hat(self) -> np.ndarray:
         """The eq. (1) state estimate ``[X, Y, φ, v_x, v_y, ω]`` (a copy)."""
         return self._hist[-1].x[:NX].copy()

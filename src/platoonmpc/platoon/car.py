@@ -249,7 +249,7 @@ class Car:
             self._offset = formation_offset(heard, self.predecessor, gap, self.d0)
         ctx = Context(reference=self.reference, s_ref=s_ref, front_s=front[0],
                       front_sigma=front[1],
-                      state_cov=None if self.estimator is None else self.estimator.P_[:6, :6])
+                      state_cov=None if self.estimator is None else self.estimator.P_hat)
         res = self.controller.step(x, t, ctx)
         self._s_own = res.s0
         self._u_applied = res.command

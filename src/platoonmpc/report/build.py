@@ -207,8 +207,7 @@ def _timing_html(runs: dict) -> str:
         if key in runs:
             lg = runs[key].run.logs()
             st, qp = cl.pooled([lg], "step_ms"), cl.pooled([lg], "qp_ms")
-            sv = cl.pooled([lg], "qp_solver_ms")
-            sv = sv[np.isfinite(sv)]
+            sv = cl.pooled([lg], "qp_solver_ms")   # finite values only
             solver = [float(sv.mean()), float(np.percentile(sv, 99))] if sv.size else \
                 [float("nan")] * 2
             rows.append({"label": key, "values": [
