@@ -61,8 +61,8 @@ def test_bench_command_is_registered(capsys):
 
 
 def test_qp_replay_times_the_qps_with_a_solver_call():
-    r = bench_qp_replay("single-braking", duration_s=None, reps=3)
-    assert r["qps"] >= 1  # braking in the curve reaches the friction polygon
+    r = bench_qp_replay("single-stop", duration_s=None, reps=3)
+    assert r["qps"] >= 1  # the stop and the drive-off reach the input and friction rows
     assert r["rows_median"] >= 1 and r["rounds_max"] >= 1
     assert 0.0 < r["solver_ms"]["median"] <= r["native_ms"]["median"]
     assert len(r["samples"]["native_ms"]) == 3 * r["qps"]

@@ -67,18 +67,17 @@ def test_spoofed_messages_are_rejected_and_the_link_downgraded():
 
 
 @pytest.mark.parametrize("seed", [0, 3])
-def test_emergency_braking_with_every_link_lost_at_its_onset_stays_safe(seed):
+@pytest.mark.parametrize("gp", [False, True], ids=["gp-off", "gp-on"])
+def test_emergency_braking_with_every_link_lost_at_its_onset_stays_safe(seed, gp):
     """outage-braking: the leader brakes 30 → 6 m/s at 6 m/s² in the curve and every V2V
     link is lost at that instant; the followers brake on radar and their predecessor
-    filters alone. No collision, no car out of its lane, no failed QP (the issue's
-    criteria); the gap may fall below d_safe (a 14 m gap at 30 m/s is 0.47 s of headway,
-    which no radar-only follower can keep through a 6 m/s² stop), but every bumper gap
-    stays positive and every follower ends in ACC."""
-    res, m = _run("outage-braking", seed=seed)
-    assert m["collisions"] == 0
-    assert m["lane_violations"] == 0
-    assert m["qp_failures"] == 0
-    assert m["min_gap_bumper_m"] > 0.0
+    filters alone. No collision, no car out of its lane, no failed QP, every gap above
+    d_safe (the issue's criteria), GP off and on, and every follower ends in ACC."""
+    run = load_run_config(scenario_file("outage-braking")).replace(
+        scenario={"seed": seed}, controller={"gp": {"enabled": gp}})
+    res = simulate(run, progress=False)
+    m = run_metrics(res, run)
+    _safe(m)
     assert m["final_regime"] == ["operational"] + ["acc"] * 4
     v_end = [float(lg["vx"][-1]) for lg in res.logs]
     assert all(abs(v - 6.0) < 1.0 for v in v_end)  # the platoon rolls on at 6 m/s

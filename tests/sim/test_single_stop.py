@@ -18,9 +18,14 @@ def test_stops_at_the_point_holds_and_drives_off(gp, sensing):
     lg = res.logs[0]
     assert m["qp_failures"] == 0 and m["lane_violations"] == 0
     assert 0.0 <= m["tightening_lane_max_m"] <= 1.8 and np.isfinite(m["tightening_gap_max_m"])
-    rest = lg["vx"] < 0.05
+    # at rest: below 0.1 m/s (the bundled plant's brakes fade as tanh(v_x / 0.5 m/s), as a
+    # regularised Coulomb friction does, so a car held by a light brake creeps at a few cm/s)
+    rest = lg["vx"] < 0.1
     first = int(np.argmax(rest))
-    assert abs(lg["s"][first] - 400.0) < 1.5          # stops at the point (CoG)
+    assert abs(lg["s"][first] - 400.0) < 0.5          # stops at the point (CoG)
     held = int(np.argmax(~rest[first:]))
-    assert 5.0 <= held * 0.1 <= 6.5                    # holds ≈ 5 s at rest
+    # the point rests 5 s; the car reaches rest along the point's last decimetres and,
+    # previewing the drive-off, starts rolling a few tenths of a second before the point
+    assert 4.0 <= held * 0.1 <= 6.5                    # holds ≈ 5 s at rest
+    assert lg["s"][first + held] - lg["s"][first] < 0.3  # and creeps less than 0.3 m
     assert lg["vx"][-1] == pytest.approx(15.0, abs=0.3)  # and drives off to 15 m/s

@@ -231,7 +231,9 @@ class Car:
         gap = math.nan
         front = (None, None)
         if self.profile is not None:
-            s_ref, v_ref = self.s_pt + self.v_pt * self._horizon, self.v_pt
+            s_ref, _ = self.profile.preview(self.s_pt, self.v_pt, self.Ts, self.N, t,
+                                            self._stopped_at)
+            v_ref = self.v_pt
         else:
             track = self._track(regime)
             seen = heard.get(self.predecessor)

@@ -32,6 +32,9 @@ RTI_REFERENCE = "daqp"  # the default back-end: the RTI run compared with the NM
 WARMUP_STEPS = 5  # first steps include one-off setup (solver allocation, caches)
 QUICK_DURATION_S = 3.0
 QP_REPLAY_REPS = 50  # cold re-solves of each recorded QP
+# the QP replay also records single-stop, whose stop and drive-off reach the input and
+# friction rows (the previewed braking of single-braking no longer needs the solver)
+QP_REPLAY_EXTRA = ("single-stop",)
 
 
 def closed_loop_cost(log: dict, reference, weights: Weights) -> float:
@@ -258,11 +261,16 @@ def run_bench(quick: bool = False, backends=BACKENDS, scenarios=SCENARIOS,
     nm_step = _pooled([per[sc]["nmpc"] for sc in scenarios], "step_ms")
     ratios = {sc: per[sc]["rti_vs_nmpc_cost_ratio"] for sc in scenarios}
     ratios["worst"] = max(ratios.values())
-    replay = {k: _pooled([per[sc]["qp_replay"] for sc in scenarios], k)
-              for k in ("native_ms", "solver_ms")}
+    replays = [per[sc]["qp_replay"] for sc in scenarios]
+    replays += [bench_qp_replay(sc, duration) for sc in QP_REPLAY_EXTRA if sc not in scenarios]
+    replay = {k: _pooled(replays, k) for k in ("native_ms", "solver_ms")}
+    replay["qps"] = int(sum(r["qps"] for r in replays))
+    replay["scenarios"] = [r["scenario"] for r in replays]
     for r in per.values():
-        for x in list(r["backends"].values()) + [r["nmpc"], r["qp_replay"]]:
+        for x in list(r["backends"].values()) + [r["nmpc"]]:
             x.pop("samples")
+    for r in replays:
+        r.pop("samples")
     span = f"first {QUICK_DURATION_S:g} s of each scenario (--quick)" if quick else "full scenarios"
     return {"backends": out_b, "nmpc_step": nm_step, "nmpc_step_ms_median": nm_step["median"],
             "qp_replay": replay, "qp_replay_solver_ms_median": replay["solver_ms"]["median"],
@@ -315,6 +323,10 @@ def format_table(res: dict) -> str:
             lines.append(f"  {RTI_REFERENCE}: {100 * zero:.0f} % of steps needed no solver call "
                          "(the unconstrained minimiser violated no row); solver-reported ms "
                          f"med/p99/max over the steps with a call: {_ms(called)}")
+    q = res["qp_replay"]
+    lines.append(f"QP replay pooled over {', '.join(q['scenarios'])} ({q['qps']} QPs with a "
+                 f"solver call): numerical part ms {_ms(q['native_ms'])}, solver-reported "
+                 f"{_ms(q['solver_ms'])}")
     lines.append(f"worst cost ratio {res['rti_vs_nmpc_cost_ratio']['worst']:.4f}; smallest "
                  f"speed-up {res['speedup_vs_nmpc']:.1f}x; NMPC step median "
                  f"{res['nmpc_step_ms_median']:.2f} ms")

@@ -101,6 +101,26 @@ class SpeedProfile(Frozen):
             return min(v, v_stop, room / dt)
         return self._speed(s_point, v_now, dt, t)
 
+    def preview(self, s_point: float, v_point: float, dt: float, n: int, t: float = 0.0,
+                stopped_at: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """The virtual point's next ``n`` steps: progress [m] and speed [m/s] at the
+        ``n + 1`` nodes ``t, t + dt, …`` (node 0 is the point now), advanced by the same
+        rule as the point itself (:meth:`speed`, then ``s += v dt``), so node k is where
+        the point will be k steps on. The profile is known in advance, so the leader's
+        progress reference previews a coming speed change instead of reacting to the
+        position error it leaves behind."""
+        s_out = np.empty(n + 1)
+        v_out = np.empty(n + 1)
+        s, v, stop = float(s_point), float(v_point), stopped_at
+        s_out[0], v_out[0] = s, v
+        for k in range(1, n + 1):
+            v = self.speed(s, v, dt, t + (k - 1) * dt, stop)
+            s += v * dt
+            if stop is None and self.at_stop(s, v):
+                stop = t + k * dt
+            s_out[k], v_out[k] = s, v
+        return s_out, v_out
+
     def at_stop(self, s_point: float, v_point: float) -> bool:
         """Whether the point has come to rest at the stop (within 1 cm)."""
         return self.stop is not None and v_point <= 1e-9 and s_point >= self.stop.s_m - 0.01
