@@ -71,6 +71,9 @@ _F32 = struct.Struct("<f")
 _PER_NODE = 5 * 8                 # xy (2) and the covariance's unique entries (3), f64
 _TOL = 1e-9                       # relative tolerance of the symmetry and PSD checks
 _IU = (np.array([0, 0, 1]), np.array([0, 1, 1]))   # (xx, xy, yy) of a 2×2 block
+_WIRE_OF_FLAT = np.array([0, 1, 3])    # (xx, xy, yy) of a block flattened to (xx, xy, yx, yy)
+_FLAT_OF_WIRE = np.array([0, 1, 1, 2])  # and back
+_BODY_RANGE = (1e-30, 1e30)  # a body size [m] surely inside float32's normal range
 
 
 class Regime(IntEnum):
@@ -178,13 +181,39 @@ class V2VMessage:
     # ------------------------------------------------------------------ bytes
     def to_bytes(self) -> bytes:
         """Encode in the wire format of the module docstring (version 1)."""
-        n = self.n_nodes
-        head = _HEADER.pack(MAGIC, MESSAGE_VERSION, int(self.regime), self.sender, self.seq,
-                            n, 0, self.t_send, self.dt, self.length_m, self.width_m,
-                            self.formation_offset_m, self.speed_mps)
-        body = b"".join((head, self.xy.astype("<f8", copy=False).tobytes(),
-                         self.cov[:, _IU[0], _IU[1]].astype("<f8", copy=False).tobytes()))
-        return body + _CRC.pack(zlib.crc32(body))
+        return _pack(self.sender, self.seq, int(self.regime), self.t_send, self.dt,
+                     self.length_m, self.width_m, self.formation_offset_m, self.speed_mps,
+                     self.xy, self.cov)
+
+    @classmethod
+    def encode(cls, sender: int, seq: int, t_send: float, dt: float, length_m: float,
+               width_m: float, regime, xy: np.ndarray, cov: np.ndarray,
+               formation_offset_m: float = 0.0, speed_mps: float = 0.0) -> bytes:
+        """``V2VMessage(...).to_bytes()`` without building the message: the same bytes for
+        the same arguments, and the same :class:`MessageError` for invalid ones.
+
+        A sender's per-step call. Fields the constructor would take unchanged (integers
+        in range, finite numbers in range, float64 arrays of the right shapes, finite,
+        exactly symmetric covariances that pass its positive semi-definite test at once)
+        are checked with a few vectorised tests over the packed payload; anything else
+        goes through the constructor, which normalises or names the first bad field.
+        """
+        if (type(sender) is int and type(seq) is int and 0 <= sender <= 0xFFFF
+                and 0 <= seq <= 0xFFFFFFFF and type(xy) is np.ndarray
+                and type(cov) is np.ndarray and xy.dtype == np.float64
+                and cov.dtype == np.float64 and xy.ndim == 2 and xy.shape[1] == 2
+                and MIN_NODES <= xy.shape[0] <= MAX_NODES
+                and cov.shape == (xy.shape[0], 2, 2)
+                and _REGIME_OF.get(regime) is not None
+                and _plain_scalars(t_send, dt, length_m, width_m, formation_offset_m,
+                                   speed_mps)):
+            if (cov[:, 0, 1] == cov[:, 1, 0]).all():
+                wire = _pack(sender, seq, int(regime), t_send, dt, length_m, width_m,
+                             formation_offset_m, speed_mps, xy, cov, check=True)
+                if wire is not None:
+                    return wire
+        return cls(sender, seq, t_send, dt, length_m, width_m, regime, xy, cov,
+                   formation_offset_m, speed_mps).to_bytes()
 
     @classmethod
     def from_bytes(cls, data: bytes) -> "V2VMessage":
@@ -235,11 +264,24 @@ class V2VMessage:
                                f"got {reserved}")
         arr = np.frombuffer(buf, dtype="<f8", count=5 * n, offset=_HEADER.size)
         u = arr[2 * n:].reshape(n, 3)
-        cov = np.empty((n, 2, 2))
-        cov[:, 0, 0], cov[:, 1, 1] = u[:, 0], u[:, 2]
-        cov[:, 0, 1] = cov[:, 1, 0] = u[:, 1]
+        # The fields as decoded are what the constructor would store when they pass its
+        # tests at once (one finiteness test over the whole payload, the ranges, the
+        # positive semi-definite fast path): then they are not validated a second time.
+        if (regime in _REGIME_OF
+                and _plain_scalars(t_send, dt, length, width, offset, speed)
+                and np.isfinite(arr).all() and _wire_cov_ok(u)):
+            xy = arr[:2 * n].reshape(n, 2).copy()  # private: ``data`` may be mutable
+            cov = u[:, _FLAT_OF_WIRE].reshape(n, 2, 2)
+            xy.setflags(write=False)
+            cov.setflags(write=False)
+            msg = object.__new__(cls)
+            msg.__dict__.update(sender=sender, seq=seq, t_send=t_send, dt=dt, length_m=length,
+                                width_m=width, regime=_REGIME_OF[regime], xy=xy, cov=cov,
+                                formation_offset_m=offset, speed_mps=speed)
+            return msg
+        cov = u[:, _FLAT_OF_WIRE].reshape(n, 2, 2)
         return cls(sender, seq, t_send, dt, length, width, regime, arr[:2 * n].reshape(n, 2),
-                   cov, offset, speed)
+                   cov, offset, speed)  # the constructor names the first bad field
 
     # ------------------------------------------------------------------ equality
     def __eq__(self, other: object) -> bool:
@@ -258,6 +300,57 @@ class V2VMessage:
     def __repr__(self) -> str:
         return (f"V2VMessage(sender={self.sender}, seq={self.seq}, t_send={self.t_send!r}, "
                 f"dt={self.dt!r}, regime={self.regime.name}, n_nodes={self.n_nodes})")
+
+
+# ---------------------------------------------------------------------- wire
+_REGIME_OF = {int(r): r for r in Regime}
+
+
+def _pack(sender: int, seq: int, regime: int, t_send: float, dt: float, length: float,
+          width: float, offset: float, speed: float, xy: np.ndarray, cov: np.ndarray, *,
+          check: bool = False) -> bytes | None:
+    """The wire bytes of validated fields (``cov`` (n, 2, 2), exactly symmetric).
+
+    ``check``: first test the packed payload as the constructor would accept it at once
+    (finite, positive semi-definite fast path); None if it does not pass.
+    """
+    n = xy.shape[0]
+    wire_cov = cov.reshape(n, 4).take(_WIRE_OF_FLAT, axis=1)   # (xx, xy, yy) per node
+    payload = np.concatenate((xy.reshape(-1), wire_cov.reshape(-1)))
+    if check and not (np.isfinite(payload).all() and _wire_cov_ok(wire_cov)):
+        return None
+    head = _HEADER.pack(MAGIC, MESSAGE_VERSION, regime, sender, seq, n, 0, t_send, dt,
+                        length, width, offset, speed)
+    body = head + payload.astype("<f8", copy=False).tobytes()
+    return body + _CRC.pack(zlib.crc32(body))
+
+
+def _wire_cov_ok(u: np.ndarray) -> bool:
+    """:func:`_psd_at_once` of finite covariances in their wire form (n, 3) (a zero one,
+    as without the GP, at once)."""
+    return not u.any() or _psd_at_once(u[:, 0], u[:, 1], u[:, 2])
+
+
+def _plain_scalars(t_send, dt, length, width, offset, speed) -> bool:
+    """Whether the scalar fields pass the constructor's tests and are stored unchanged
+    but for the float32 rounding of the last four (which the wire does too)."""
+    lo, hi = _BODY_RANGE
+    try:
+        return (math.isfinite(t_send) and math.isfinite(dt) and dt > 0
+                and lo < length < hi and lo < width < hi and -1e4 <= offset <= 1e4
+                and -20.0 <= speed <= 150.0)
+    except TypeError:
+        return False
+
+
+def _psd_at_once(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> bool:
+    """The constructor's fast test of finite, exactly symmetric 2×2 blocks (xx = a,
+    xy = yx = b, yy = c): ``a, c ≥ 0`` and ``a c ≥ b²``. False leaves the block to the
+    tolerant :func:`_check_psd` (products that overflow come out NaN, hence False)."""
+    if min(a.min(), c.min()) < 0.0:
+        return False
+    with np.errstate(over="ignore", invalid="ignore"):
+        return bool((a * c - b * b).min() >= 0.0)
 
 
 # ---------------------------------------------------------------------- validation
@@ -324,9 +417,7 @@ def _checked_cov(cov: np.ndarray) -> np.ndarray:
         # Only (xx, xy, yy) travel: store an exactly symmetric block so that the decoded
         # message equals this one bit for bit.
         flat[:, 1] = flat[:, 2] = np.where(b == b2, b, 0.5 * b + 0.5 * b2)
-    with np.errstate(over="ignore", invalid="ignore"):   # overflow → NaN → tolerant path
-        fast = min(a.min(), c.min()) >= 0.0 and (a * c - b * b).min() >= 0.0
-    if not fast:
+    if not _psd_at_once(a, b, c):
         _check_psd(a, b, c)
     cov.setflags(write=False)
     return cov

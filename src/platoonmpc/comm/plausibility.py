@@ -68,14 +68,16 @@ class PlausibilityChecker:
             return f"node spacing {msg.dt:g} s outside (0, 1]"
         if msg.length_m > c.body_max_m or msg.width_m > c.body_max_m:
             return f"body {msg.length_m:g} x {msg.width_m:g} m beyond {c.body_max_m:g} m"
-        vel = np.diff(msg.xy, axis=0) / msg.dt
-        speed = np.hypot(vel[:, 0], vel[:, 1])
-        if speed.max() > c.v_max_mps:
-            return f"speed {speed.max():.1f} m/s beyond {c.v_max_mps:g}"
+        xy = msg.xy
+        vel = (xy[1:] - xy[:-1]) / msg.dt             # np.diff, without its overhead
+        top = np.hypot(vel[:, 0], vel[:, 1]).max()
+        if top > c.v_max_mps:
+            return f"speed {top:.1f} m/s beyond {c.v_max_mps:g}"
         if vel.shape[0] >= 2:
-            acc = np.hypot(*np.diff(vel, axis=0).T) / msg.dt
-            if acc.max() > c.a_max_mps2:
-                return f"acceleration {acc.max():.1f} m/s² beyond {c.a_max_mps2:g}"
+            dv = vel[1:] - vel[:-1]
+            top = (np.hypot(dv[:, 0], dv[:, 1]) / msg.dt).max()
+            if top > c.a_max_mps2:
+                return f"acceleration {top:.1f} m/s² beyond {c.a_max_mps2:g}"
         return None
 
     def check_history(self, msg: V2VMessage) -> str | None:
@@ -108,6 +110,10 @@ class PlausibilityChecker:
         if not self.cfg.enabled:
             return None
         return self.check_physics(msg) or self.check_history(msg)
+
+    def last(self, sender: int) -> V2VMessage | None:
+        """The last message of ``sender`` that passed every check (None: none yet)."""
+        return self._last.get(sender)
 
     def remember(self, msg: V2VMessage) -> None:
         """``msg`` passed every check: the sender's plan to compare the next one with."""

@@ -42,7 +42,8 @@ from ..supervisor.links import LinkMonitor
 from ..supervisor.regime import GapReference, Supervisor, SupervisorConfig
 from ..vehicle.params import VehicleParams
 from .guidance import follower_reference, formation_offset, front_bound
-from .neighbour import NeighbourPrediction, reconstruct
+from .neighbour import NeighbourPrediction
+from .shared import SHARED
 
 __all__ = ["Car", "CarStep", "Spoof"]
 
@@ -152,7 +153,10 @@ class Car:
         self.spoof = spoof
         cfg = controller.cfg
         self.Ts, self.N, self.beta = cfg.Ts, cfg.N, cfg.limits.beta
-        self._horizon = np.arange(self.N + 1) * self.Ts
+        self._horizon_steps = np.arange(self.N + 1)
+        self._horizon = self._horizon_steps * self.Ts
+        self._zero_cov = np.zeros((self.N + 1, 2, 2))  # the broadcast's without the GP
+        self._zero_cov.setflags(write=False)
         self._needed = set(self.listens) | ({predecessor} if predecessor is not None else set())
         self._latest: dict[int, V2VMessage] = {}
         self._pred: dict[int, tuple[float, NeighbourPrediction]] = {}
@@ -199,8 +203,7 @@ class Car:
         if self.profile is not None:
             self.s_pt = s_car if s0 is None else float(s0)
             self.v_pt = float(self.profile.v0)
-        return self._message(t - self.Ts, xy, np.zeros((self.N + 1, 2, 2)),
-                             np.full(self.N + 1, x[2]))
+        return self._message(t - self.Ts, xy, self._zero_cov, np.full(self.N + 1, x[2]))
 
     def set_reference(self, reference) -> None:
         """The upper layer replaces the common reference (lane change, IV-A.2)."""
@@ -255,10 +258,10 @@ class Car:
         res = self.controller.step(x, t, ctx)
         self._s_own = res.s0
         self._u_applied = res.command
-        cov = (res.cov_pred[:, :2, :2] if res.cov_pred is not None
-               else np.zeros((self.N + 1, 2, 2)))
+        cov = res.cov_pred[:, :2, :2] if res.cov_pred is not None else self._zero_cov
         msg = None
-        if np.isfinite(res.x_pred[:, :3]).all() and np.isfinite(cov).all():
+        if np.isfinite(res.x_pred[:, :3]).all() and (cov is self._zero_cov
+                                                      or np.isfinite(cov).all()):
             msg = self._message(t, res.x_pred[:, :2], cov, res.x_pred[:, 2])
         else:  # a plan that is no plan is not broadcast: the neighbours' copy ages instead
             self.broadcasts_skipped += 1
@@ -280,12 +283,11 @@ class Car:
     def _message(self, t: float, xy: np.ndarray, cov: np.ndarray, psi: np.ndarray) -> bytes:
         if self.spoof is not None and t + 1e-9 >= self.spoof.t_s:
             xy = xy + self.spoof.ahead_m * np.column_stack([np.cos(psi), np.sin(psi)])
-        msg = V2VMessage(sender=self.id, seq=self._seq, t_send=float(t), dt=self.Ts,
-                         length_m=self.params.length_m, width_m=self.params.width_m,
-                         regime=self.regime, xy=xy, cov=cov,
-                         formation_offset_m=self._offset, speed_mps=self._speed)
+        wire = V2VMessage.encode(self.id, self._seq, float(t), self.Ts, self.params.length_m,
+                                 self.params.width_m, self.regime, xy, cov,
+                                 self._offset, self._speed)
         self._seq += 1
-        return msg.to_bytes()
+        return wire
 
     def _read(self, inbox) -> dict[int, V2VMessage]:
         """Decode and check the inbox: the newest plausible new message per needed sender."""
@@ -293,7 +295,7 @@ class Car:
         for payload in inbox:
             self.messages_received += 1
             try:
-                msg = V2VMessage.from_bytes(payload)
+                msg = SHARED.decode(payload)
             except MessageError:
                 self.messages_rejected += 1
                 continue
@@ -301,7 +303,7 @@ class Car:
             newest = fresh.get(j) or self._latest.get(j)
             if j not in self._needed or (newest is not None and msg.seq <= newest.seq):
                 continue  # not a neighbour, or a duplicate or late (reordered) message
-            why = self.checker.check(msg)
+            why = SHARED.check(self.checker, msg)
             if why is not None:
                 self.checker.reject(why)
                 self.messages_rejected += 1
@@ -355,10 +357,11 @@ class Car:
         guess = None
         if j in self._pred:  # the previous reconstruction at the message's node times
             t_prev, prev = self._pred[j]
-            t_nodes = msg.t_send + msg.dt * np.arange(msg.xy.shape[0])
-            guess = np.interp(t_nodes, t_prev + self._horizon, prev.s)
-        p = reconstruct(msg, self.reference, t, self.Ts, self.N + 1, s_guess=guess,
-                        tail_speed_std_mps=self.tail_std)
+            m = msg.xy.shape[0]
+            steps = self._horizon_steps if m == self.N + 1 else np.arange(m)
+            guess = np.interp(msg.t_send + msg.dt * steps, t_prev + self._horizon, prev.s)
+        p = SHARED.reconstruct(msg, self.reference, t, self.Ts, self.N + 1, guess,
+                               self.tail_std)
         self._pred[j] = (t, p)
         return p
 

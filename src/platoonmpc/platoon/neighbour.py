@@ -30,7 +30,9 @@ _SNAP = 1e-9           # message-node fraction below which a time is taken as th
 
 @dataclass(frozen=True)
 class NeighbourPrediction:
-    """A neighbour's plan re-expressed on the receiver's reference and horizon.
+    """A neighbour's plan re-expressed on the receiver's reference and horizon (its
+    arrays are read-only: one prediction may serve several receivers,
+    :mod:`platoonmpc.platoon.shared`).
 
     Attributes
     ----------
@@ -133,6 +135,8 @@ def reconstruct(msg: V2VMessage, reference: Centerline, t_now: float, Ts: float,
         raise ValueError(f"n_nodes must be >= 1, got {n_nodes!r}")
     if not tail_speed_std_mps >= 0:
         raise ValueError(f"tail_speed_std_mps must be >= 0, got {tail_speed_std_mps!r}")
+    if not 0 < min_denominator <= 1:  # (progress_std's check, also for a zero covariance)
+        raise ValueError(f"min_denominator must be in (0, 1], got {min_denominator}")
     m = msg.n_nodes
     if s_guess is not None:
         s_guess = np.asarray(s_guess, dtype=float)
@@ -151,23 +155,60 @@ def reconstruct(msg: V2VMessage, reference: Centerline, t_now: float, Ts: float,
                     None if s_guess is None else float(s_guess[0]))
     if frame is None:
         frame = reference.frame(s)
-    var = progress_std(msg.cov, frame.tangent, frame.kappa, fr.e_c, min_denominator) ** 2
+    if msg.cov.any():
+        var = progress_std(msg.cov, frame.tangent, frame.kappa, fr.e_c, min_denominator) ** 2
+    else:  # eq. (13) of zero covariances is 0 whatever the path (its denominator is >= c)
+        var = np.zeros(m)
 
-    # Receiver times in message-node units; snapping removes the clock rounding of
-    # t_now − t_send so that an m-step-old message is shifted by exactly m nodes.
-    u = (age + np.arange(int(n_nodes)) * float(Ts)) / msg.dt
-    r = np.rint(u)
-    u = np.where(np.abs(u - r) < _SNAP, r, u)
-    nodes = np.arange(m, dtype=float)
+    u, beyond, tail_var = _resampling(age, int(n_nodes), float(Ts), msg.dt, m,
+                                      float(tail_speed_std_mps))
+    nodes = _node_numbers(m)
     # np.interp holds the last value beyond the span; the tail terms vanish inside it.
-    beyond = np.maximum(u - (m - 1), 0.0) * msg.dt
     v_last = max((s[-1] - s[-2]) / msg.dt, 0.0)
     s_out = np.interp(u, nodes, s) + v_last * beyond
-    var_out = np.interp(u, nodes, var) + (tail_speed_std_mps * beyond) ** 2
+    var_out = np.interp(u, nodes, var) + tail_var
     e_c = np.interp(u, nodes, fr.e_c)
+    sigma_s = np.sqrt(var_out)
+    for a in (s_out, sigma_s, e_c):  # a prediction is shared (platoon.shared): immutable
+        a.setflags(write=False)
     return NeighbourPrediction(msg.sender, msg.seq, msg.regime, msg.length_m, msg.width_m,
-                               max(age, 0.0), s_out, np.sqrt(var_out), e_c,
+                               max(age, 0.0), s_out, sigma_s, e_c,
                                msg.formation_offset_m, msg.speed_mps)
+
+
+_RESAMPLING: dict = {}   # (age, n_nodes, Ts, dt, m, σ_v) -> read-only (u, beyond, tail var)
+_NODES: dict = {}        # m -> read-only arange(m)
+
+
+def _resampling(age: float, n_nodes: int, Ts: float, dt: float, m: int, sigma_v: float):
+    """The receiver's node times in message-node units ``u``, their time past the last
+    message node ``beyond`` [s] and the tail variance ``(σ_v beyond)²`` [m²] (memoised:
+    every message of one step has the same age, and so has every receiver's copy)."""
+    key = (age, n_nodes, Ts, dt, m, sigma_v)
+    hit = _RESAMPLING.get(key)
+    if hit is not None:
+        return hit
+    # Receiver times in message-node units; snapping removes the clock rounding of
+    # t_now − t_send so that an m-step-old message is shifted by exactly m nodes.
+    u = (age + np.arange(n_nodes) * Ts) / dt
+    r = np.rint(u)
+    u = np.where(np.abs(u - r) < _SNAP, r, u)
+    beyond = np.maximum(u - (m - 1), 0.0) * dt
+    tail_var = (sigma_v * beyond) ** 2
+    for a in (u, beyond, tail_var):
+        a.setflags(write=False)
+    if len(_RESAMPLING) >= 256:
+        _RESAMPLING.clear()
+    _RESAMPLING[key] = hit = (u, beyond, tail_var)
+    return hit
+
+
+def _node_numbers(m: int) -> np.ndarray:
+    nodes = _NODES.get(m)
+    if nodes is None:
+        nodes = _NODES[m] = np.arange(m, dtype=float)
+        nodes.setflags(write=False)
+    return nodes
 
 
 def _unwrap(s: np.ndarray, length: float, anchor: float | None) -> np.ndarray:

@@ -229,7 +229,7 @@ class Centerline:
         """
         s = np.asarray(s, dtype=float)
         if s.ndim == 1 and s.size in _FRAME_FNS:
-            return self._frame_compiled(s)
+            return _as_frame(self._frame_compiled(s))
         out, red, lap, shape = self._rows(s)
         sp = np.hypot(out[3], out[4])
         t = out[3:5] / sp
@@ -250,7 +250,16 @@ class Centerline:
             (p + wl * n).T.reshape(v), (p - wr * n).T.reshape(v),
         )
 
-    def _frame_compiled(self, s: np.ndarray) -> PathFrame:
+    def _frame_table(self, s: np.ndarray) -> np.ndarray:
+        """:meth:`frame` at a flat ``s`` as one table (n, 13), the columns of
+        :func:`_frame_function` (its compiled call for a registered size)."""
+        if s.size in _FRAME_FNS:
+            return self._frame_compiled(s)
+        f = self.frame(s)
+        return np.column_stack([f.s, f.xy, f.heading, f.kappa, f.p_left, f.p_right,
+                                f.tangent, f.normal])
+
+    def _frame_compiled(self, s: np.ndarray) -> np.ndarray:
         fit, n = self._fit, s.size
         try:
             fn = self._frame_bufs.fns[n]
@@ -259,21 +268,25 @@ class Centerline:
             fn = self._frame_bufs.fns[n] = _FrameFn(_FRAME_FNS[n], n)
         except KeyError:
             fn = self._frame_bufs.fns[n] = _FrameFn(_FRAME_FNS[n], n)
-        red, lap = fit.reduce(s)
+        e = fn.extra
+        wl, wr = self._wl, self._wr
+        if fit.closed:
+            red, lap = fit.reduce(s)
+            e[:, 1], e[:, 2] = red + lap * fit.length, lap * fit.turn
+        else:  # red = fit.reduce(s), straight into its column; no lap: no offsets
+            red = e[:, 1]
+            np.minimum(np.maximum(s, 0.0), fit.length, out=red)
+            if not fn.filled:
+                e[:, 2] = 0.0
         i = np.minimum(red * (1.0 / fit.h), fit.m - 1).astype(np.intp)
         np.take(fit.rows_table, i, axis=0, out=fn.coeffs)
-        e = fn.extra
-        e[:, 0] = red - i * fit.h
-        if lap is None:
-            e[:, 1], e[:, 2] = red, 0.0
-        else:
-            e[:, 1], e[:, 2] = red + lap * fit.length, lap * fit.turn
-        wl, wr = self._wl, self._wr
-        e[:, 3] = wl(red) if callable(wl) else wl
-        e[:, 4] = wr(red) if callable(wr) else wr
-        out = fn()
-        return PathFrame(out[:, 0], out[:, 1:3], out[:, 9:11], out[:, 11:13], out[:, 3],
-                         out[:, 4], out[:, 5:7], out[:, 7:9])
+        np.subtract(red, i * fit.h, out=e[:, 0])
+        if callable(wl) or not fn.filled:
+            e[:, 3] = wl(red) if callable(wl) else wl
+        if callable(wr) or not fn.filled:
+            e[:, 4] = wr(red) if callable(wr) else wr
+        fn.filled = True  # the constant columns of this road's buffers are in place
+        return fn()
 
     # ------------------------------------------------------------------ MPCC errors
     def _errors_flat(self, xy: ArrayLike, s: ArrayLike):
@@ -398,17 +411,16 @@ class Centerline:
             The frame at the last iterate, within ``tol`` of ``s``.
         """
         pts = np.asarray(xy, dtype=float).reshape(-1, 2)
-        px, py = pts[:, 0], pts[:, 1]
         s = np.array(s_guess, dtype=float).reshape(-1)
         fit = self._fit
         for _ in range(max_iter):
-            fr = self.frame(s)
-            dx, dy = px - fr.xy[:, 0], py - fr.xy[:, 1]
-            t, n = fr.tangent, fr.normal
-            e_l = t[:, 0] * dx + t[:, 1] * dy
-            e_c = n[:, 0] * dx + n[:, 1] * dy
+            fr = self._frame_table(s)  # columns [s, x, y, Φ, κ, p_L, p_R, t, n]
+            d = pts - fr[:, 1:3]
+            dx, dy, kappa = d[:, 0], d[:, 1], fr[:, 4]
+            e_l = fr[:, 9] * dx + fr[:, 10] * dy
+            e_c = fr[:, 11] * dx + fr[:, 12] * dy
             # keep the curvature term from making the Hessian vanish (1 − κ e_c → 0)
-            step = e_l / np.maximum(1.0 - fr.kappa * e_c, 0.2)
+            step = e_l / np.maximum(1.0 - kappa * e_c, 0.2)
             big = np.abs(step).max()
             if big > max_step:
                 step = np.clip(step, -max_step, max_step)
@@ -422,17 +434,18 @@ class Centerline:
             s = s_prev
         moved = s_new - s  # applied to first order below
         ok = np.abs(moved) < tol
-        e_c, e_l = e_c - fr.kappa * e_l * moved, e_l + (fr.kappa * e_c - 1.0) * moved
+        e_c, e_l = e_c - kappa * e_l * moved, e_l + (kappa * e_c - 1.0) * moved
         s = s_new
+        frame = _as_frame(fr)
         if not ok.all():
             bad = ~ok
             far = self.project(pts[bad])
             s[bad], e_c[bad], e_l[bad] = far.s, far.e_c, far.e_l
-            fr = self.frame(s)
+            frame = self.frame(s)
         if fit.closed:
             s = s % fit.length
             s[s >= fit.length] = 0.0
-        return Frenet(s, e_c, e_l), fr
+        return Frenet(s, e_c, e_l), frame
 
     def project_point(self, x: float, y: float, s_guess: float, *, max_iter: int = 12,
                       tol: float = 1e-4, max_step: float = 10.0) -> tuple[float, float, float]:
@@ -527,6 +540,7 @@ class _FrameFn:
 
     def __init__(self, fn: ca.Function, n: int):
         self.n = n
+        self.filled = False  # the road's constant inputs (offsets, widths) not yet set
         self.coeffs, self.extra = np.zeros((n, 36)), np.zeros((n, 5))
         self._buf, self._eval = fn.buffer()
         self._buf.set_arg(0, memoryview(self.coeffs))
@@ -571,6 +585,12 @@ def register_frame_size(n: int) -> None:
         with _FRAME_LOCK:
             if n not in _FRAME_FNS:
                 _FRAME_FNS[n] = _frame_function(n)
+
+
+def _as_frame(out: np.ndarray) -> PathFrame:
+    """The :class:`PathFrame` of a frame table (n, 13) (views of its columns)."""
+    return PathFrame(out[:, 0], out[:, 1:3], out[:, 9:11], out[:, 11:13], out[:, 3],
+                     out[:, 4], out[:, 5:7], out[:, 7:9])
 
 
 def _kappa(out: np.ndarray) -> np.ndarray:

@@ -369,7 +369,10 @@ class World:
                         Sensors(sc.sensing, np.random.SeedSequence([sc.seed, i, 11]))
                         for i in range(n)]
         self.steps = int(round(sc.duration_s / self.Ts))
-        self.logs = [{k: np.full(self.steps, np.nan) for k in SERIES} for _ in range(n)]
+        # one (steps, series) table per car, column-major: each series a contiguous column
+        # (the dict's views), a step one row written at once (_log_row)
+        self._tables = [np.full((self.steps, len(SERIES)), np.nan, order="F") for _ in range(n)]
+        self.logs = [dict(zip(SERIES, tb.T)) for tb in self._tables]
         self.hlogs: list[dict] = [{} for _ in range(n)] if horizon_logs else []
         self.lane_change_s: float | None = None
         self.done = 0
@@ -415,7 +418,7 @@ class World:
             rec = records[i] if records[i] is not None else self.held(i, k)
             self._last[i] = rec
             self.plants[i].step(rec.command, self.Ts)
-            _log_row(self.logs[i], k, t, states[i], rec, self.ref)
+            _log_row(self._tables[i], k, t, states[i], rec, self.ref)
             if self.hlogs and rec.lane_margin is not None:
                 for key, val in (("t", t), ("lane_margin_m", rec.lane_margin),
                                  ("gap_margin_m", rec.gap_margin)):
@@ -473,16 +476,17 @@ def radar_returns(radars, states, vehicles) -> list:
     if all(r is None for r in radars):
         return [None] * len(radars)
     xy = np.array([st[:2] for st in states])
+    poses = [list(map(float, st)) for st in states]  # floats: what the radar computes in
     out = []
     for i, r in enumerate(radars):
         if r is None:
             out.append(None)
             continue
         d = np.hypot(*(xy - xy[i]).T)
-        near = np.flatnonzero(d < r.cfg.range_max_m + 30.0)
-        targets = [Target(states[j], vehicles[j].length_m, vehicles[j].width_m)
+        near = np.flatnonzero(d < r.cfg.range_max_m + 30.0).tolist()
+        targets = [Target(poses[j], vehicles[j].length_m, vehicles[j].width_m)
                    for j in near if j != i]
-        out.append(r.measure(states[i], targets))
+        out.append(r.measure(poses[i], targets))
     return out
 
 
@@ -494,21 +498,20 @@ def positions(channel, t: float, states, cars=None) -> None:
         channel.set_positions(t, {i: (float(st[0]), float(st[1])) for i, st in zip(ids, states)})
 
 
-def _log_row(log: dict, k: int, t: float, x, rec: StepRecord, reference) -> None:
-    """One step of a car's log, from the *true* state: with an estimator the controller's
-    own progress and errors are those of its estimate, so they are projected anew."""
+def _log_row(table: np.ndarray, k: int, t: float, x, rec: StepRecord, reference) -> None:
+    """Row ``k`` (the columns of :data:`SERIES`, in that order) of a car's log table, from the *true*
+    state: with an estimator the controller's own progress and errors are those of its
+    estimate, so they are projected anew."""
     s_true, e_c, e_l, est = rec.s0, rec.e_c, rec.e_l, (0.0, 0.0, 0.0)
     if rec.x_hat is not None:
         s_true, e_c, e_l = reference.project_point(float(x[0]), float(x[1]), rec.s0)
         d = rec.x_hat - np.asarray(x, float)
         est = (math.hypot(d[0], d[1]), math.remainder(d[2], 2 * math.pi), d[3])
-    row = dict(t=t, X=x[0], Y=x[1], phi=x[2], vx=x[3], vy=x[4], omega=x[5], D=rec.u[0],
-               delta=rec.u[1], v_theta=rec.u[2], s=s_true, e_c=e_c, e_l=e_l,
-               est_err_pos_m=est[0], est_err_psi_rad=est[1], est_err_vx_mps=est[2],
-               est_ms=rec.est_ms, s_ref=rec.s_ref, v_ref=rec.v_ref, slack_max=rec.slack_max,
-               qp_status=rec.qp_status, fallback=rec.fallback,
-               tight_lane_max_m=rec.tight_lane_max_m, tight_gap_max_m=rec.tight_gap_max_m,
-               s_front=rec.front_s, sigma_front=rec.front_sigma, heard=rec.heard,
-               regime=rec.regime, gap_ref=rec.gap, **rec.timings)
-    for key in SERIES:
-        log[key][k] = row[key]
+    tm = rec.timings
+    table[k] = (t, x[0], x[1], x[2], x[3], x[4], x[5], rec.u[0], rec.u[1], rec.u[2], s_true,
+                e_c, e_l, rec.s_ref, rec.v_ref, rec.slack_max, rec.qp_status, rec.fallback,
+                tm["qp_iter"], tm["qp_ms"], tm["qp_solver_ms"], tm["build_ms"], tm["step_ms"],
+                tm["gp_ms"], rec.tight_lane_max_m, rec.tight_gap_max_m, rec.front_s,
+                rec.front_sigma, rec.heard, rec.regime, rec.gap, est[0], est[1], est[2],
+                rec.est_ms)
+

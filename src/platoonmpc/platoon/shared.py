@@ -1,0 +1,119 @@
+"""Per-message work that the cars of one process share instead of repeating it.
+
+Every receiver of a broadcast decodes the same bytes and checks the same plan's physics;
+the followers of a platoon in one process also reconstruct it on the same reference, at
+the same time, on the same horizon and from the same previous reconstruction (the
+leader's plan in a PLF platoon: N − 1 times per step). :class:`SharedWork` does each of
+these once per distinct input and hands every later receiver the same immutable result:
+a memo of pure functions, so what a car computes from it is what it would compute alone.
+It is never a channel between cars: every key holds the whole input (the payload's bytes,
+the very message, reference and configuration objects, the numbers), and an entry keeps
+those objects alive so that no key can come to name another object.
+
+Malformed bytes are not remembered: they are decoded (and rejected) every time. The memo
+is bounded (the oldest half is dropped when full) and thread-safe (two runs in the threads
+of one campaign worker may share it).
+"""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+
+from ..comm.message import V2VMessage
+from ..comm.plausibility import PlausibilityChecker
+from .neighbour import NeighbourPrediction, reconstruct
+
+__all__ = ["SharedWork", "SHARED"]
+
+
+class _Memo:
+    """A bounded dictionary; ``put`` drops the oldest half of the entries when full."""
+
+    def __init__(self, size: int):
+        self._d: dict = {}
+        self._size = int(size)
+        self._lock = threading.Lock()
+
+    def get(self, key):
+        return self._d.get(key)
+
+    def put(self, key, value) -> None:
+        with self._lock:
+            if len(self._d) >= self._size:
+                for old in list(self._d)[: self._size // 2]:
+                    del self._d[old]
+            self._d[key] = value
+
+    def clear(self) -> None:
+        with self._lock:
+            self._d.clear()
+
+
+class SharedWork:
+    """Decoding, physics checks and reconstructions of received messages, each done once.
+
+    Parameters
+    ----------
+    size : int
+        Entries kept per kind of work (a few steps' worth of every sender's messages).
+    """
+
+    def __init__(self, size: int = 1024):
+        self._decoded = _Memo(size)
+        self._checked = _Memo(size)
+        self._rebuilt = _Memo(size)
+
+    def decode(self, payload) -> V2VMessage:
+        """:meth:`V2VMessage.from_bytes` of ``payload`` (the same object for equal bytes).
+
+        Raises
+        ------
+        MessageError
+            As :meth:`~V2VMessage.from_bytes`, for every malformed payload.
+        """
+        if type(payload) is not bytes:  # a mutable buffer is no key
+            return V2VMessage.from_bytes(payload)
+        msg = self._decoded.get(payload)
+        if msg is None:
+            msg = V2VMessage.from_bytes(payload)
+            self._decoded.put(payload, msg)
+        return msg
+
+    def check(self, checker: PlausibilityChecker, msg: V2VMessage) -> str | None:
+        """``checker.check(msg)``: a function of the message, the checker's configuration
+        and the sender's last plan it accepted (:meth:`~PlausibilityChecker.last`)."""
+        prev = checker.last(msg.sender)
+        key = (id(msg), id(checker.cfg), id(prev))
+        hit = self._checked.get(key)
+        if hit is not None and hit[0] is msg and hit[1] is checker.cfg and hit[2] is prev:
+            return hit[3]
+        why = checker.check(msg)
+        self._checked.put(key, (msg, checker.cfg, prev, why))
+        return why
+
+    def reconstruct(self, msg: V2VMessage, reference, t_now: float, Ts: float, n_nodes: int,
+                    s_guess: np.ndarray | None, tail_speed_std_mps: float
+                    ) -> NeighbourPrediction:
+        """:func:`~.neighbour.reconstruct` (its arrays are read-only, so sharing is safe)."""
+        guess = None if s_guess is None else np.asarray(s_guess, dtype=float)
+        key = (id(msg), id(reference), float(t_now), float(Ts), int(n_nodes),
+               None if guess is None else (guess.shape, guess.tobytes()),
+               float(tail_speed_std_mps))
+        hit = self._rebuilt.get(key)
+        if hit is not None and hit[0] is msg and hit[1] is reference:
+            return hit[2]
+        p = reconstruct(msg, reference, t_now, Ts, n_nodes, s_guess=guess,
+                        tail_speed_std_mps=tail_speed_std_mps)
+        self._rebuilt.put(key, (msg, reference, p))
+        return p
+
+    def clear(self) -> None:
+        """Forget everything."""
+        for memo in (self._decoded, self._checked, self._rebuilt):
+            memo.clear()
+
+
+SHARED = SharedWork()
+"""The process's shared work (the cars of :func:`platoonmpc.sim.simulator.build_car`)."""
