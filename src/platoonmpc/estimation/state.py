@@ -180,15 +180,20 @@ class _Entry:
         self.x, self.P, self.u, self.z, self.r, self.m = x, P, u, z, r, m
 
 
+_N_VARYING = 7
+"""The filter function's inputs that change from call to call (the first ones)."""
+
+
 @lru_cache(maxsize=None)
 def _filter_function(lay: Layout) -> ca.Function:
     """The compiled filter algebra (module notes), independent of the vehicle model.
 
-    Inputs ``(x, xm, A, P, Ts, qw, qwl, qa, a, vlow, z, r, m, vfloor)``: the previous
-    posterior; the model's prediction ``f_nom(x, u)`` and Jacobian ``A``; the step; the
-    disturbance variances (base, extra at standstill), the additive diagonal ``Q_a``, the
-    error states' decay ``a`` (n; the first six unused); the standstill ramp's speed; the
-    readings, their variances, the 0/1 mask of the slots present; the v_x floor. An update
+    Inputs ``(x, xm, A, P, z, r, m, Ts, qw, qwl, qa, a, vlow, vfloor)``: the previous
+    posterior; the model's prediction ``f_nom(x, u)`` and Jacobian ``A``; the readings,
+    their variances, the 0/1 mask of the slots present; then what is constant from step to
+    step (:data:`_N_VARYING`: the buffers keep it): the step; the disturbance variances
+    (base, extra at standstill), the additive diagonal ``Q_a``, the error states' decay
+    ``a`` (n; the first six unused); the standstill ramp's speed; the v_x floor. An update
     without a prediction passes ``xm = x[:6]``, ``A = I``, zero variances and ``a = 1``.
     Outputs ``(x⁺, P⁺, nis)``.
     """
@@ -241,7 +246,7 @@ def _filter_function(lay: Layout) -> ca.Function:
     viol = xo[3] - vfloor
     xo = ca.if_else(viol < 0, xo - Po[:, 3] * (viol / Po[3, 3]), xo)
     name = f"state_ekf_{n}_" + "_".join(str(i + 1) for i in lay[1:])   # 0: not a state
-    fn = ca.Function(name, [x, xm, A, P, Ts, qw, qwl, qa, a, vlow, z, r, m, vfloor],
+    fn = ca.Function(name, [x, xm, A, P, z, r, m, Ts, qw, qwl, qa, a, vlow, vfloor],
                      [ca.densify(xo), ca.densify(Po), nis])
     return compiled(fn)
 
@@ -296,7 +301,6 @@ class StateEstimator:
         gyro, head = sc.gyro_bias_sigma_dps * _DEG, sc.heading_bias_sigma_deg * _DEG
         self._prior_var = np.array([e[0] for e in extras])
         self._jac = Buffered(compiled(_dense_jacobian(model)))
-        self._kf = Buffered(_filter_function(lay))
         self._qw = np.array([cfg.q_accel_x_mps2, cfg.q_accel_y_mps2,
                              cfg.q_yaw_accel_radps2]) ** 2
         self._qwl = np.array([cfg.q_low_accel_x_mps2, cfg.q_low_accel_y_mps2,
@@ -306,13 +310,22 @@ class StateEstimator:
         self._decay = np.array([1.0] * NX + [e[1] for e in extras])
         self._ones, self._zeros, self._z3, self._eye6 = (np.ones(n), np.zeros(n),
                                                          np.zeros(3), np.eye(NX))
+        self._vfloor = _NO_FLOOR if cfg.vx_floor_mps is None else float(cfg.vx_floor_mps)
+        # the filter through two sets of buffers, their constant inputs filled once: a
+        # prediction and update, and an update alone (no time passes)
+        self._kf_predict = _with_constants(_filter_function(lay), (
+            self.Ts, self._qw, self._qwl, self._qa, self._decay, cfg.low_speed_mps,
+            self._vfloor))
+        self._kf_update = _with_constants(_filter_function(lay), (
+            self.Ts, self._z3, self._z3, self._zeros, self._ones, cfg.low_speed_mps,
+            self._vfloor))
+        self._masks: dict = {}  # (present, steps) of a reading -> its masks (_split)
         # an error that is not a state joins R as white noise: its variance
         self._sigma_cfg = np.nan_to_num(np.array(sc.white_sigma()))
         self._r_extra = np.array([0.0 if has["gnss"] else sc.gnss_bias_sigma_m ** 2] * 2
                                  + [0.0 if has["head"] else head ** 2, 0.0, 0.0,
                                     0.0 if has["gyro"] else gyro ** 2])   # turn-on part
         self._r_scale = 0.0 if has["scale"] else sc.speed_scale_sigma ** 2  # × v_x²
-        self._vfloor = _NO_FLOOR if cfg.vx_floor_mps is None else float(cfg.vx_floor_mps)
         self._hist: deque[_Entry] = deque(maxlen=cfg.max_delay_steps + 1)
         self.dropped_late = 0
         self.reset(np.zeros(NX))
@@ -481,25 +494,20 @@ class StateEstimator:
             r[4] += self._r_scale * vx2
         np.maximum(r, _R_FLOOR, out=r)
         steps = np.rint(np.where(present, meas.age_s, 0.0) / self.Ts)
-        cur = (present & (steps <= 0)).astype(float)
-        late = []
-        if (steps[present] > 0).any():
-            for d in sorted(set(steps[present & (steps > 0)].tolist()), reverse=True):
-                late.append((int(d), (present & (steps == d)).astype(float)))
-        return cur, z, r, late
+        key = (present.tobytes(), steps.tobytes())  # the sensors' pattern, step after step
+        masks = self._masks.get(key)
+        if masks is None:
+            if len(self._masks) >= 256:  # (a few patterns in practice)
+                self._masks.clear()
+            masks = self._masks[key] = _masks(present, steps)
+        return masks[0], z, r, masks[1]
 
     def _predict_update(self, x, P, u, z, r, m):
         xm, A = self._jac(x[:NX], u)
-        return self._call(x, xm, A, P, self._qw, self._qwl, self._qa, self._decay, z, r, m)
+        return _outputs(self._kf_predict(x, xm, A, P, z, r, m))
 
     def _update(self, x, P, z, r, m):
-        return self._call(x, x[:NX], self._eye6, P, self._z3, self._z3, self._zeros,
-                          self._ones, z, r, m)
-
-    def _call(self, x, xm, A, P, qw, qwl, qa, a, z, r, m):
-        xo, Po, nis = self._kf(x, xm, A, P, self.Ts, qw, qwl, qa, a, self.cfg.low_speed_mps,
-                               z, r, m, self._vfloor)
-        return xo.copy(), Po.copy(), float(nis[0])
+        return _outputs(self._kf_update(x, x[:NX], self._eye6, P, z, r, m))
 
     def _apply_late(self, back: int, mask, z, r) -> tuple[float, int]:
         """Apply the slots of ``mask`` at their epoch ``hist[-back]``; re-run the steps since."""
@@ -540,6 +548,34 @@ def _error_states(cfg: EstimatorConfig, sc: SensorConfig, Ts: float):
         extras += spec[key] if has[key] else []
     lay = Layout(NX + len(extras), idx["gyro"], idx["scale"], idx["head"], idx["gnss"])
     return lay, has, extras
+
+
+def _with_constants(fn: ca.Function, constants) -> Buffered:
+    """``fn`` through its own buffers with its inputs from :data:`_N_VARYING` on set to
+    ``constants``: a call then passes (and copies) the varying inputs only."""
+    buf = Buffered(fn)
+    for dst, value in zip(buf.inputs[_N_VARYING:], constants, strict=True):
+        dst[...] = value
+    return buf
+
+
+def _outputs(out) -> tuple[np.ndarray, np.ndarray, float]:
+    """``(x⁺, P⁺, nis)`` of a filter call, copied out of its buffers."""
+    xo, Po, nis = out
+    return xo.copy(), Po.copy(), float(nis[0])
+
+
+def _masks(present: np.ndarray, steps: np.ndarray):
+    """The 0/1 mask of a reading's fresh slots and the ``(steps late, mask)`` groups of
+    its late ones, oldest first (read-only: :meth:`StateEstimator._split` keeps them)."""
+    cur = (present & (steps <= 0)).astype(float)
+    late = []
+    if (steps[present] > 0).any():
+        for d in sorted(set(steps[present & (steps > 0)].tolist()), reverse=True):
+            late.append((int(d), (present & (steps == d)).astype(float)))
+    for mask in [cur] + [mk for _, mk in late]:
+        mask.setflags(write=False)
+    return cur, tuple(late)
 
 
 def _merge(ent: _Entry, z, r, m):

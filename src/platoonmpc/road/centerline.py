@@ -470,7 +470,7 @@ class Centerline:
     def heading_point(self, s: float) -> float:
         """:meth:`heading` [rad] at one progress ``s`` [m], in floats."""
         red, lap = self._fit.reduce_point(float(s))
-        head = self._fit.eval_point(red)[2]
+        (head,) = self._fit.eval_point_rows(red, _HEADING_ROW)
         return head if lap is None else head + lap * self._fit.turn
 
     def _global_guess(self, pts: np.ndarray) -> np.ndarray:
@@ -513,11 +513,11 @@ class Centerline:
         fit = self._fit
         for _ in range(max_iter):
             red = fit.reduce_point(s)[0]
-            o = fit.eval_point(red)
-            dx, dy = x - o[0], y - o[1]
-            g = o[3] * dx + o[4] * dy
-            sp2 = o[3] * o[3] + o[4] * o[4]
-            hess = max(sp2 - o[6] * dx - o[7] * dy, 0.2 * sp2)
+            px, py, d1x, d1y, d2x, d2y = fit.eval_point_rows(red, _XY_ROWS)
+            dx, dy = x - px, y - py
+            g = d1x * dx + d1y * dy
+            sp2 = d1x * d1x + d1y * d1y
+            hess = max(sp2 - d2x * dx - d2y * dy, 0.2 * sp2)
             s = red + min(max(g / hess, -max_step), max_step)
             if not fit.closed:
                 s = min(max(s, 0.0), fit.length)
@@ -526,9 +526,9 @@ class Centerline:
             if ok:
                 break
         sp = math.sqrt(sp2)
-        e_c = (o[3] * dy - o[4] * dx) / sp
+        e_c = (d1x * dy - d1y * dx) / sp
         e_l = g / sp
-        kappa = (o[3] * o[7] - o[4] * o[6]) / (sp2 * sp)
+        kappa = (d1x * d2y - d1y * d2x) / (sp2 * sp)
         return s, e_c - kappa * e_l * moved, e_l + (kappa * e_c - 1.0) * moved, ok
 
 
@@ -597,6 +597,9 @@ def _kappa(out: np.ndarray) -> np.ndarray:
     """Signed curvature [1/m] from table rows (9, n)."""
     return (out[3] * out[7] - out[4] * out[6]) / np.hypot(out[3], out[4]) ** 3
 
+
+_XY_ROWS = (0, 1, 3, 4, 6, 7)  # x, y and their first and second derivatives (table rows)
+_HEADING_ROW = (2,)
 
 _ROT90 = np.array([[0.0, 1.0], [-1.0, 0.0]])  # row vector t @ _ROT90 = t rotated by +90°
 
