@@ -163,6 +163,27 @@ def test_gap_below_d_safe_fails():
     assert not c.passed and c.measured == pytest.approx(7.0, abs=0.01)
 
 
+def test_a_leader_that_starts_braking_before_its_reference_still_counts():
+    """A leader previewing its profile is already below 30 m/s when its reference point
+    starts to brake: the run is still the 30 → 6 m/s braking."""
+    t = np.arange(0, 30, DT)
+    logs = braking(t, dip_to=10.0)
+    early = np.where(t < 4, 30.0, np.maximum(6.0, 30.0 - 6.0 * (t - 4)))  # 1 s early
+    for lg in logs:
+        lg["vx"] = early.copy()
+    c = cl.gaps_above_safety_while_braking(logs, d_safe=8.0)
+    assert c.detail["leader_vx_at_onset_mps"] < 29.0 and c.passed
+
+
+def test_a_leader_slower_than_30_before_the_onset_does_not_count():
+    t = np.arange(0, 30, DT)
+    logs = braking(t, dip_to=10.0)
+    for lg in logs:
+        lg["vx"] = np.where(t < 5, 25.0, np.maximum(6.0, 25.0 - 6.0 * (t - 5)))
+    c = cl.gaps_above_safety_while_braking(logs, d_safe=8.0)
+    assert not c.passed and "does not brake" in c.detail["why"]
+
+
 def test_a_run_that_does_not_brake_30_to_6_fails():
     t = np.arange(0, 30, DT)
     c = cl.gaps_above_safety_while_braking(braking(t, dip_to=10.0, v_end=15.0), d_safe=8.0)

@@ -37,6 +37,7 @@ LATE_WINDOW_S = 5.0
 """Fig. 3: 'decays after the manoeuvre' is judged over the run's last 5 s, which must
 start at least this long after the last car's peak."""
 SPEED_TOL_MPS = 1.0
+PREVIEW_S = 2.0  # the leader's speed before a reference change is its fastest over this [s]
 """Fig. 4: the braking is 30 → 6 m/s within this tolerance (before / at the end)."""
 PAPER_QP_MEAN_MS = 0.04
 PAPER_QP_CRITICAL_MS = 0.08
@@ -256,8 +257,10 @@ def gaps_above_safety_while_braking(logs, d_safe: float, v_from: float = 30.0,
                                     v_to: float = 6.0, curvature=None) -> Claim:
     """Fig. 4: every CoG gap ``s_{i−1} − s_i`` stays ≥ ``d_safe`` from the leader's braking
     onset (first change of its ``v_ref``) to the end, and the run is that braking: the
-    leader at ``v_from`` (± :data:`SPEED_TOL_MPS`) before it and at ``v_to`` (±) at the
-    end. ``curvature``: the leader's path curvature per step [1/m], reported only."""
+    leader at ``v_from`` (± :data:`SPEED_TOL_MPS`) in the :data:`PREVIEW_S` before it (its
+    fastest speed there: a leader that previews its profile starts braking a little before
+    its reference point does) and at ``v_to`` (±) at the end. ``curvature``: the leader's
+    path curvature per step [1/m], reported only."""
     base = dict(id="fig4-gaps-above-safety", figure="Fig. 4", paper=PAPER["fig4"], unit="m",
                 threshold=f"≥ d_safe = {d_safe:g} m",
                 claim=f"smallest CoG gap from the braking onset to the end ≥ d_safe, in a "
@@ -271,13 +274,16 @@ def gaps_above_safety_while_braking(logs, d_safe: float, v_from: float = 30.0,
     k0 = int(np.argmax(win))
     gap = _gaps(logs)[:, win]
     f, k = np.unravel_index(np.argmin(gap), gap.shape)
+    before = (t >= t_b - PREVIEW_S - 1e-9) & (t <= t_b + 1e-9)
+    v_before = float(vx[before].max())
     detail = {"braking_onset_s": t_b, "leader_vx_at_onset_mps": float(vx[k0]),
+              "leader_vx_before_onset_max_mps": v_before,
               "leader_vx_end_mps": float(vx[-1]), "leader_vx_min_mps": float(vx[win].min()),
               "min_gap_follower": int(f + 1), "min_gap_t_s": float(t[win][k])}
     if curvature is not None:
         kappa = np.abs(np.asarray(curvature, float)[win])
         detail["min_radius_m"] = _f(1 / kappa.max()) if kappa.max() > 0 else None
-    braking = (abs(vx[k0] - v_from) <= SPEED_TOL_MPS and abs(vx[-1] - v_to) <= SPEED_TOL_MPS)
+    braking = (abs(v_before - v_from) <= SPEED_TOL_MPS and abs(vx[-1] - v_to) <= SPEED_TOL_MPS)
     min_gap = float(gap[f, k])
     if not braking:
         detail["why"] = f"the leader does not brake {v_from:g} → {v_to:g} m/s"
