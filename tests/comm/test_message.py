@@ -2,6 +2,7 @@
 no byte string — random or corrupted — decodes to anything but a MessageError or a
 message that re-encodes to the same bytes."""
 
+import math
 import struct
 import zlib
 
@@ -236,3 +237,73 @@ def test_equality_is_field_wise_and_exact():
     assert m != m.to_bytes()
     with pytest.raises(TypeError):
         hash(m)
+
+
+# ---------------------------------------------------------------------- fast paths
+def fields_of(m: V2VMessage) -> dict:
+    return dict(sender=m.sender, seq=m.seq, t_send=m.t_send, dt=m.dt, length_m=m.length_m,
+                width_m=m.width_m, regime=m.regime, xy=m.xy, cov=m.cov,
+                formation_offset_m=m.formation_offset_m, speed_mps=m.speed_mps)
+
+
+@pytest.mark.parametrize("n", [2, 5, 21, 1000])
+@pytest.mark.parametrize("cov_kind", ["random", "zero", "asymmetric", "rank_one", "huge"])
+def test_encode_gives_the_constructors_bytes(n, cov_kind):
+    rng = np.random.default_rng(n)
+    A = rng.normal(size=(n, 2, 2))
+    cov = {"random": A @ np.swapaxes(A, 1, 2), "zero": np.zeros((n, 2, 2)),
+           "rank_one": np.einsum("ni,nj->nij", A[:, 0], A[:, 0]),
+           "huge": 1e200 * (A @ np.swapaxes(A, 1, 2))}.get(cov_kind)
+    if cov is None:  # symmetric to rounding only: the constructor symmetrises it
+        cov = A @ np.swapaxes(A, 1, 2)
+        cov[:, 0, 1] *= 1.0 + 1e-13
+    plan = rng.normal(scale=300.0, size=(n, 7))
+    args = dict(sender=4, seq=2**32 - 1, t_send=3.3000000000000003, dt=0.1, length_m=4.75,
+                width_m=1.8, regime=Regime.ACC, xy=plan[:, :2], cov=cov,
+                formation_offset_m=-1.25, speed_mps=21.7)
+    assert V2VMessage.encode(**args) == V2VMessage(**args).to_bytes()
+    for over in ({"sender": np.int64(4)}, {"regime": 1}, {"xy": plan[:, :2].tolist()},
+                 {"speed_mps": np.float32(3.1)}):
+        assert V2VMessage.encode(**{**args, **over}) == V2VMessage(**{**args, **over}).to_bytes()
+
+
+@pytest.mark.parametrize("over", [
+    {"xy": np.full((21, 2), np.nan)}, {"cov": -np.ones((21, 2, 2))}, {"regime": 7},
+    {"formation_offset_m": 2e4}, {"speed_mps": math.inf}, {"dt": 0.0}, {"length_m": 1e-50},
+    {"sender": 70000}, {"seq": -1}, {"t_send": "soon"}, {"cov": np.zeros((20, 2, 2))},
+])
+def test_encode_rejects_what_the_constructor_rejects(over):
+    args = {**fields_of(make()), **over}
+    with pytest.raises(MessageError) as want:
+        V2VMessage(**args)
+    with pytest.raises(MessageError) as got:
+        V2VMessage.encode(**args)
+    assert str(got.value) == str(want.value)
+
+
+@pytest.mark.parametrize("n", [2, 21])
+@pytest.mark.parametrize("cov_kind", ["random", "zero", "huge", "tolerant"])
+def test_decoding_without_revalidation_equals_the_constructor(n, cov_kind):
+    m = make(n)
+    cov = {"random": m.cov, "zero": np.zeros((n, 2, 2)), "huge": 1e200 * m.cov,
+           "tolerant": np.array(m.cov)}[cov_kind]
+    if cov_kind == "tolerant":  # slightly negative eigenvalue within the tolerance
+        cov[:, 0, 0], cov[:, 1, 1], cov[:, 0, 1] = 1.0, 1.0, 1.0 + 1e-12
+        cov[:, 1, 0] = cov[:, 0, 1]
+    want = V2VMessage(**{**fields_of(m), "cov": cov})
+    back = V2VMessage.from_bytes(want.to_bytes())
+    assert back == want and repr(back) == repr(want)
+    for name in ("t_send", "dt", "length_m", "width_m", "formation_offset_m", "speed_mps"):
+        assert type(getattr(back, name)) is float
+    assert type(back.sender) is int and type(back.regime) is Regime
+    for a in (back.xy, back.cov):
+        assert a.dtype == np.float64 and not a.flags.writeable and a.shape[0] == n
+    assert back.xy.flags.c_contiguous and back.cov.flags.c_contiguous
+
+
+def test_decoding_copies_out_of_a_mutable_buffer():
+    m = make(5)
+    buf = bytearray(m.to_bytes())
+    back = V2VMessage.from_bytes(buf)
+    buf[48:48 + 80] = bytes(80)
+    assert back == m

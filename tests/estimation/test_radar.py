@@ -249,3 +249,44 @@ def test_config_errors_name_the_field(field, value):
 def test_ego_length_is_checked():
     with pytest.raises(ValueError, match="ego_length_m"):
         Radar(RadarConfig(), 0, ego_length_m=0.0)
+
+
+# ---------------------------------------------------------------------- nearest-first search
+def plain_scan(r: Radar, ego, targets):
+    """The first nearest in-path return over every target in order (no pruning)."""
+    from platoonmpc.estimation.radar import _nearest_in_fov
+    X, Y, phi, vx, vy, om = ego
+    c, s = math.cos(phi), math.sin(phi)
+    xs, ys = X + c * r.mount_x_m, Y + s * r.mount_x_m
+    kappa = om / max(vx, r.cfg.course_min_speed_mps)
+    best = None
+    for k, tgt in enumerate(targets):
+        dx, dy = tgt.state[0] - xs, tgt.state[1] - ys
+        xc, yc = c * dx + s * dy, -s * dx + c * dy
+        hl, hw = 0.5 * tgt.length_m, 0.5 * tgt.width_m
+        dpsi = tgt.state[2] - phi
+        if not r._in_path(xc, yc, dpsi, hl, hw, kappa):
+            continue
+        near = _nearest_in_fov(xc, yc, math.cos(dpsi), math.sin(dpsi), hl, hw, r._cones)
+        if near is not None and (best is None or near[0] < best[0]):
+            best = (near[0], k)
+    return best
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_nearest_first_search_returns_the_plain_scans_target(seed):
+    rng = np.random.default_rng(seed)
+    r = radar()
+    ego = (0.0, 0.0, rng.normal(0, 0.05), 20.0, 0.0, rng.normal(0, 0.02))
+    n = int(rng.integers(1, 30))
+    targets = [car(rng.uniform(-60, 200), rng.normal(0, 2.0), rng.normal(0, 0.1),
+                   length=rng.uniform(3, 12), width=rng.uniform(1.5, 2.6)) for _ in range(n)]
+    if seed % 4 == 0:  # two equally near cars: the first listed is reported
+        targets.append(targets[0])
+    want = plain_scan(r, ego, targets)
+    got = r.true_return(ego, targets)
+    assert (got is None) == (want is None)
+    if got is not None:
+        assert got.range_m == want[0]
+        k = want[1]
+        assert got == r.true_return(ego, [targets[k]])

@@ -271,7 +271,7 @@ class V2VMessage:
                 and _plain_scalars(t_send, dt, length, width, offset, speed)
                 and np.isfinite(arr).all() and _wire_cov_ok(u)):
             xy = arr[:2 * n].reshape(n, 2).copy()  # private: ``data`` may be mutable
-            cov = u[:, _FLAT_OF_WIRE].reshape(n, 2, 2)
+            cov = u.take(_FLAT_OF_WIRE, axis=1).reshape(n, 2, 2)
             xy.setflags(write=False)
             cov.setflags(write=False)
             msg = object.__new__(cls)
@@ -279,7 +279,7 @@ class V2VMessage:
                                 width_m=width, regime=_REGIME_OF[regime], xy=xy, cov=cov,
                                 formation_offset_m=offset, speed_mps=speed)
             return msg
-        cov = u[:, _FLAT_OF_WIRE].reshape(n, 2, 2)
+        cov = u.take(_FLAT_OF_WIRE, axis=1).reshape(n, 2, 2)
         return cls(sender, seq, t_send, dt, length, width, regime, arr[:2 * n].reshape(n, 2),
                    cov, offset, speed)  # the constructor names the first bad field
 

@@ -206,33 +206,49 @@ class Radar:
                            hit.azimuth_rad + sa * noise[3])
 
     def true_return(self, ego: Pose, targets: Sequence[Target]) -> RadarReturn | None:
-        """The noise-free return (same selection and geometry as :meth:`measure`)."""
+        """The noise-free return (same selection and geometry as :meth:`measure`).
+
+        The cars are taken nearest first by a lower bound of their range (the distance
+        to the body's centre less its half-diagonal), and the search stops once that bound
+        passes the nearest return found: the farther cars cannot be nearer. Among equally
+        near returns the first car of ``targets`` is taken, as a plain scan would.
+        """
         X, Y, phi, vx, vy, om = (float(v) for v in ego)
         c, s = math.cos(phi), math.sin(phi)
         mx = self.mount_x_m
         xs, ys = X + c * mx, Y + s * mx
         kappa = om / max(vx, self.cfg.course_min_speed_mps)
-        best: tuple[float, float, float, tuple] | None = None
-        for tgt in targets:
+        reach = self._reach
+        ahead = []   # (lower bound of the range, order, target in the sensor frame)
+        for k, tgt in enumerate(targets):
             Xt, Yt, pt, vxt, vyt, omt = (float(v) for v in tgt.state)
             dx, dy = Xt - xs, Yt - ys
             xc, yc = c * dx + s * dy, -s * dx + c * dy   # target CoG in the sensor frame
             hl, hw = 0.5 * float(tgt.length_m), 0.5 * float(tgt.width_m)
             rb = math.hypot(hl, hw)
             # Cheap rejections first: entirely behind the sensor, or beyond every cone.
-            if xc + rb <= 0.0 or math.hypot(xc, yc) - rb > self._reach:
+            lower = math.hypot(xc, yc) - rb
+            if xc + rb <= 0.0 or lower > reach:
                 continue
+            ahead.append((lower, k, (xc, yc, pt, vxt, vyt, omt, hl, hw)))
+        ahead.sort()
+        best: tuple[float, int, float, float, tuple] | None = None
+        for lower, k, (xc, yc, pt, vxt, vyt, omt, hl, hw) in ahead:
+            # the bound is of the exact distance; 1e-9 relative covers its rounding
+            if best is not None and lower - 1e-9 * (1.0 + abs(lower)) > best[0]:
+                break
             dpsi = pt - phi
             ct, st = math.cos(dpsi), math.sin(dpsi)
             if not self._in_path(xc, yc, dpsi, hl, hw, kappa):
                 continue
             near = _nearest_in_fov(xc, yc, ct, st, hl, hw, self._cones)
-            if near is None or (best is not None and near[0] >= best[0]):
+            if near is None:
                 continue
-            best = (near[0], near[1], near[2], (xc, yc, ct, st, vxt, vyt, omt))
+            if best is None or near[0] < best[0] or (near[0] == best[0] and k < best[1]):
+                best = (near[0], k, near[1], near[2], (xc, yc, ct, st, vxt, vyt, omt))
         if best is None:
             return None
-        rng, px, py, (xc, yc, ct, st, vxt, vyt, omt) = best
+        rng, _, px, py, (xc, yc, ct, st, vxt, vyt, omt) = best
         if rng > 0.0:
             ux, uy = px / rng, py / rng
         else:  # bodies overlap: the boresight is as good a line of sight as any

@@ -369,18 +369,17 @@ def progress_reference(i: int, weights: np.ndarray, s_neighbours: Mapping[int, n
     if not s_neighbours:
         return None
     w_row = np.asarray(weights, dtype=float)
-    js = np.fromiter(s_neighbours, dtype=np.intp, count=len(s_neighbours))
-    if js.min() < 0 or js.max() >= w_row.size:  # a negative key would wrap silently
+    keys = [operator.index(j) for j in s_neighbours]
+    if min(keys) < 0 or max(keys) >= w_row.size:  # a negative key would wrap silently
         raise ValueError(f"s_neighbours: car indices must lie in 0 … {w_row.size - 1} "
-                         f"(got {sorted(int(j) for j in js)})")
+                         f"(got {sorted(keys)})")
+    keys = [j for j in keys if w_row[j] > 0]
+    if not keys:
+        return None
+    js = np.array(keys, dtype=np.intp)
     w = w_row[js]
-    present = w > 0
-    if not present.all():
-        if not present.any():
-            return None
-        js, w = js[present], w[present]
     try:
-        S = np.array([s_neighbours[j] for j in js.tolist()], dtype=float)
+        S = np.array([s_neighbours[j] for j in keys], dtype=float)
     except ValueError:
         S = None
     if S is None or S.ndim > 2:

@@ -477,13 +477,13 @@ def radar_returns(radars, states, vehicles) -> list:
         return [None] * len(radars)
     xy = np.array([st[:2] for st in states])
     poses = [list(map(float, st)) for st in states]  # floats: what the radar computes in
+    dist = np.hypot(xy[None, :, 0] - xy[:, None, 0], xy[None, :, 1] - xy[:, None, 1])
     out = []
     for i, r in enumerate(radars):
         if r is None:
             out.append(None)
             continue
-        d = np.hypot(*(xy - xy[i]).T)
-        near = np.flatnonzero(d < r.cfg.range_max_m + 30.0).tolist()
+        near = np.flatnonzero(dist[i] < r.cfg.range_max_m + 30.0).tolist()
         targets = [Target(poses[j], vehicles[j].length_m, vehicles[j].width_m)
                    for j in near if j != i]
         out.append(r.measure(poses[i], targets))
