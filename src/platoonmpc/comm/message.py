@@ -302,6 +302,20 @@ class V2VMessage:
                 f"dt={self.dt!r}, regime={self.regime.name}, n_nodes={self.n_nodes})")
 
 
+_NODE_NUMBERS: dict[int, np.ndarray] = {}
+
+
+def node_numbers(n_nodes: int) -> np.ndarray:
+    """The node numbers ``0 … n_nodes − 1`` of a plan as floats (read-only, kept: the
+    abscissa of every interpolation along a received plan)."""
+    nodes = _NODE_NUMBERS.get(n_nodes)
+    if nodes is None:
+        nodes = np.arange(n_nodes, dtype=float)
+        nodes.setflags(write=False)
+        _NODE_NUMBERS[n_nodes] = nodes
+    return nodes
+
+
 # ---------------------------------------------------------------------- wire
 _REGIME_OF = {int(r): r for r in Regime}
 
@@ -448,4 +462,4 @@ def _check_psd(a, b, c) -> None:
                            f"eigenvalue {lam_min[j] * scale[j]:.3g} m²)")
 
 
-__all__ = ["MESSAGE_VERSION", "Regime", "V2VMessage"]
+__all__ = ["MESSAGE_VERSION", "Regime", "V2VMessage", "node_numbers"]

@@ -27,7 +27,7 @@ import numpy as np
 from pydantic import Field
 
 from ..config import Frozen
-from .message import V2VMessage
+from .message import V2VMessage, node_numbers
 
 __all__ = ["PlausibilityConfig", "PlausibilityChecker"]
 
@@ -88,7 +88,7 @@ class PlausibilityChecker:
         u = (msg.t_send - prev.t_send) / prev.dt
         if u < 0 or u > prev.n_nodes - 1:
             return None  # the last plan does not cover this time: nothing to compare
-        nodes = np.arange(prev.n_nodes)
+        nodes = node_numbers(prev.n_nodes)
         pred = np.array([np.interp(u, nodes, prev.xy[:, 0]), np.interp(u, nodes, prev.xy[:, 1])])
         jump = float(np.hypot(*(msg.xy[0] - pred)))
         if jump > self.cfg.jump_max_m:

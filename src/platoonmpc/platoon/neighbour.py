@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..comm.message import Regime, V2VMessage
+from ..comm.message import Regime, V2VMessage, node_numbers
 from ..mpc.uncertainty import progress_std
 from ..road.centerline import Centerline
 
@@ -162,7 +162,7 @@ def reconstruct(msg: V2VMessage, reference: Centerline, t_now: float, Ts: float,
 
     u, beyond, tail_var = _resampling(age, int(n_nodes), float(Ts), msg.dt, m,
                                       float(tail_speed_std_mps))
-    nodes = _node_numbers(m)
+    nodes = node_numbers(m)
     # np.interp holds the last value beyond the span; the tail terms vanish inside it.
     v_last = max((s[-1] - s[-2]) / msg.dt, 0.0)
     s_out = np.interp(u, nodes, s) + v_last * beyond
@@ -177,7 +177,6 @@ def reconstruct(msg: V2VMessage, reference: Centerline, t_now: float, Ts: float,
 
 
 _RESAMPLING: dict = {}   # (age, n_nodes, Ts, dt, m, σ_v) -> read-only (u, beyond, tail var)
-_NODES: dict = {}        # m -> read-only arange(m)
 
 
 def _resampling(age: float, n_nodes: int, Ts: float, dt: float, m: int, sigma_v: float):
@@ -201,14 +200,6 @@ def _resampling(age: float, n_nodes: int, Ts: float, dt: float, m: int, sigma_v:
         _RESAMPLING.clear()
     _RESAMPLING[key] = hit = (u, beyond, tail_var)
     return hit
-
-
-def _node_numbers(m: int) -> np.ndarray:
-    nodes = _NODES.get(m)
-    if nodes is None:
-        nodes = _NODES[m] = np.arange(m, dtype=float)
-        nodes.setflags(write=False)
-    return nodes
 
 
 def _unwrap(s: np.ndarray, length: float, anchor: float | None) -> np.ndarray:

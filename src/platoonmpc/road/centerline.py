@@ -279,7 +279,7 @@ class Centerline:
             if not fn.filled:
                 e[:, 2] = 0.0
         i = np.minimum(red * (1.0 / fit.h), fit.m - 1).astype(np.intp)
-        np.take(fit.rows_table, i, axis=0, out=fn.coeffs)
+        fit.rows_table.take(i, axis=0, out=fn.coeffs)
         np.subtract(red, i * fit.h, out=e[:, 0])
         if callable(wl) or not fn.filled:
             e[:, 3] = wl(red) if callable(wl) else wl
