@@ -21,7 +21,9 @@ its own radar. One step:
 6. one controller step; broadcast the plan's position means and covariances and the regime.
 
 The same object runs in the in-process simulator (:mod:`platoonmpc.sim.simulator`), in a
-campaign worker and as its own process on a network.
+campaign worker and as its own process on a network. The cars of one process share the
+per-message work they would repeat on the same broadcast (decoding, physics check,
+reconstruction; :mod:`.shared`): a memo, so each car still computes what it would alone.
 """
 
 from __future__ import annotations
