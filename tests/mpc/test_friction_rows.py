@@ -40,7 +40,8 @@ def _qp(gp_on: bool, mu_J: np.ndarray, margin: np.ndarray):
 
 def _rows_by_hand(cfg, x, u, u_prev, kappa, mu_J, margin, gp_on):
     """Facet rows cos θ a_x + sin θ a_y ≤ μ g cos(π/n) − |cos θ| m at each stage, with the
-    traction law written out, a_x + (μ_vx + J_vx dz)/T_s and a_y = κ v_x²: returns the
+    traction law written out, a_x + (μ_vx + J_vx dz)/T_s (J_vx's v_x, D, D_prev entries)
+    and a_y = κ v_x²: returns the
     gradients w.r.t. (v_x, v_y, ω, D_prev, δ_prev), (ΔD, Δδ) and the upper bounds."""
     p, Ts, nf = PAPER_CAR, cfg.Ts, cfg.limits.friction_facets
     a_lim = cfg.limits.mu * G * np.cos(np.pi / nf)
@@ -54,8 +55,10 @@ def _rows_by_hand(cfg, x, u, u_prev, kappa, mu_J, margin, gp_on):
         if gp_on:
             mu, J = mu_J[t, 0], mu_J[t, 3:10]        # v_x row of J over z = [v, u, u_prev]
             ax += mu / Ts
-            dax += np.r_[J[0], J[1], J[2], J[3] + J[5], J[4] + J[6]] / Ts
-            dax_u += J[3:5] / Ts
+            # only the longitudinal entries (v_x, D, D_prev) of J: a_y is the path's, and
+            # lateral entries would let the QP trade steering for braking budget
+            dax += np.r_[J[0], 0.0, 0.0, J[3] + J[5], 0.0] / Ts
+            dax_u += np.r_[J[3], 0.0] / Ts
         ay, day = kappa[t] * v**2, np.array([2 * kappa[t] * v, 0, 0, 0, 0])
         for j in range(nf):
             c, s = np.cos(2 * np.pi * j / nf), np.sin(2 * np.pi * j / nf)

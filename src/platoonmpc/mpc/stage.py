@@ -34,9 +34,13 @@ gives 6.7–7.2 m/s² between 30 and 15 m/s: the GP has learnt it), and each fac
 margin of row ``P_FRIC`` (σ_ax,t = √Σ_d,vx(z̄_t)/T_s from the layer's variance, capped;
 :class:`~platoonmpc.mpc.gp_layer.Tightening`): h_j is linear in a_x with a_y fixed by
 the path, so |cos θ_j| σ_ax is its standard deviation and each row holds with probability
-Φ(β_f) under the GP. The GP-on rows also depend on v_y, ω, δ and δ_prev through J̄, so
-their structure (and the condensing's compiled code) differs from the GP-off rows, which
-are exactly the paper's. The terminal node N has no GP rows (they are the stage maps'
+Φ(β_f) under the GP. The rows take the GP's a_x correction with its derivatives in the
+longitudinal entries of z only (v_x, D, D_prev): a_y is fixed by the path, and with the
+lateral entries (v_y, ω, δ, δ_prev) of J̄ in the rows the QP could buy braking budget by
+weaving, which the GP's linearisation (not the car) rewards — found in the reliability
+campaign, where a follower planned full throttle, then a weave that "relieved" the braking
+facet in the linearised rows, and left its lane. Their structure (and the condensing's
+compiled code) still differs from the GP-off rows, which are exactly the paper's. The terminal node N has no GP rows (they are the stage maps'
 t = 0 … N−1): its a_x is the traction law's.
 
 The path near ``s̄_t`` is a local circular arc through the road's frame at ``s̄_t``
@@ -113,13 +117,15 @@ def friction_accel(params: VehicleParams, cfg: MpccConfig, x, u, dz, P, low=None
 
     a_x is the traction law F_rx(v_x, D)/m; with ``cfg.gp.enabled`` plus the GP's mean
     correction of v_x over the step per T_s, linearised at the stage's point from the rows
-    ``P_GP`` (μ̄_vx + J̄_vx (z − z̄)) / T_s (eq. 5; ``dz`` = z − z̄). a_y = κ v_x²: the
-    lateral acceleration the path demands.
+    ``P_GP`` (μ̄_vx + J̄_vx (z − z̄)) / T_s (eq. 5; ``dz`` = z − z̄), J̄_vx restricted to
+    z's longitudinal entries v_x, D, D_prev (module notes). a_y = κ v_x²: the lateral
+    acceleration the path demands.
     """
     ax = longitudinal_accel_expr(params, x[3], u[0], low)
     if cfg.gp.enabled:
         gp = P[P_GP]
-        ax = ax + (gp[0] + ca.dot(gp[3:10], dz)) / cfg.Ts
+        lon = (0, 3, 5)  # ∂μ_vx/∂(v_x, D, D_prev): the row's a_y is fixed by the path
+        ax = ax + (gp[0] + sum(gp[3 + k] * dz[k] for k in lon)) / cfg.Ts
     return ax, P[P_KAP] * x[3] ** 2
 
 
