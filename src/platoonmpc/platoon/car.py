@@ -31,6 +31,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -59,6 +60,19 @@ class Spoof:
 
     t_s: float
     ahead_m: float
+
+
+class _Prepared(NamedTuple):
+    """What :meth:`Car.prepare` hands to :meth:`Car.act`."""
+
+    t: float
+    x: np.ndarray
+    est_ms: float
+    ctx: Context
+    v_ref: float
+    gap: float
+    regime: Regime
+    heard: int
 
 
 @dataclass
@@ -178,6 +192,7 @@ class Car:
         self.kf = None if predecessor is None else PredecessorEstimator(
             predecessor_filter, radar, ego_length_m=params.length_m)
         self.estimator = estimator  # None: the car is handed its true state (ideal sensing)
+        self._estimated = None      # (x̂, its wall time [ms]) of this step's estimate()
         self._u_applied = None
 
     @property
@@ -217,14 +232,32 @@ class Car:
         """One control step at time ``t`` [s] from the inbox (bytes), this step's radar
         return (``RadarReturn`` or None) and either the car's state (ideal sensing:
         ``state6``) or, with an estimator, its sensors' ``measurement``, from which the
-        estimator's x̂ is what the car knows of itself."""
-        est_ms = 0.0
+        estimator's x̂ is what the car knows of itself.
+
+        The same as :meth:`estimate`, :meth:`prepare` and :meth:`act` in turn; a world
+        stepping many cars in one process may run each phase for all of them before the
+        next (the cars do not interact within a step), which keeps each phase's code and
+        data warm in the caches.
+        """
+        self.estimate(measurement)
+        return self.act(self.prepare(t, state6, inbox, radar))
+
+    def estimate(self, measurement=None) -> None:
+        """Phase 1 of :meth:`step`: the state estimator's step on this step's reading
+        (nothing with ideal sensing)."""
         if self.estimator is not None:
             t0 = time.perf_counter()
             x = self.estimator.step(self._u_applied, measurement)
-            est_ms = 1e3 * (time.perf_counter() - t0)
+            self._estimated = (x, 1e3 * (time.perf_counter() - t0))
+
+    def prepare(self, t: float, state6, inbox, radar=None) -> "_Prepared":
+        """Phase 2 of :meth:`step` (after :meth:`estimate`): the inbox, the radar, the
+        neighbours, the regime and the controller's context; for :meth:`act`."""
+        if self.estimator is not None:
+            x, est_ms = self._estimated
+            self._estimated = None
         else:
-            x = np.asarray(state6, float)
+            x, est_ms = np.asarray(state6, float), 0.0
         fresh = self._read(inbox)
         s_own, v_own = self._own(x)
         self._speed = min(max(v_own, -20.0), 150.0)
@@ -257,6 +290,14 @@ class Car:
         ctx = Context(reference=self.reference, s_ref=s_ref, front_s=front[0],
                       front_sigma=front[1],
                       state_cov=None if self.estimator is None else self.estimator.P_hat)
+        return _Prepared(t, x, est_ms, ctx, v_ref, gap, regime,
+                         sum(j in heard for j in self.listens))
+
+    def act(self, prep: "_Prepared") -> CarStep:
+        """Phase 3 of :meth:`step`: the controller's step on :meth:`prepare`'s context and
+        the broadcast of its plan."""
+        t, x, ctx, front_s, front_sigma = prep.t, prep.x, prep.ctx, prep.ctx.front_s, \
+            prep.ctx.front_sigma
         res = self.controller.step(x, t, ctx)
         self._s_own = res.s0
         self._u_applied = res.command
@@ -267,13 +308,12 @@ class Car:
             msg = self._message(t, res.x_pred[:, :2], cov, res.x_pred[:, 2])
         else:  # a plan that is no plan is not broadcast: the neighbours' copy ages instead
             self.broadcasts_skipped += 1
-        out = CarStep(command=res.command, message=msg, result=res, s_ref=float(s_ref[0]),
-                      v_ref=v_ref,
-                      front_s=math.nan if front[0] is None else float(front[0][0]),
-                      front_sigma=math.nan if front[1] is None else float(front[1][0]),
-                      neighbours_heard=sum(j in heard for j in self.listens), regime=regime,
-                      gap=gap, x_hat=x if self.estimator is not None else None,
-                      est_ms=est_ms)
+        out = CarStep(command=res.command, message=msg, result=res,
+                      s_ref=float(ctx.s_ref[0]), v_ref=prep.v_ref,
+                      front_s=math.nan if front_s is None else float(front_s[0]),
+                      front_sigma=math.nan if front_sigma is None else float(front_sigma[0]),
+                      neighbours_heard=prep.heard, regime=prep.regime, gap=prep.gap,
+                      x_hat=x if self.estimator is not None else None, est_ms=prep.est_ms)
         if self.profile is not None:  # the virtual point moves on (after its use, as before)
             self.v_pt = self.profile.speed(self.s_pt, self.v_pt, self.Ts, t, self._stopped_at)
             self.s_pt += self.v_pt * self.Ts

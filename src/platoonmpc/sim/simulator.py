@@ -251,8 +251,15 @@ def _simulate(run: RunConfig, *, progress, controllers, plants, channel, order,
             inboxes = [channel.receive(t, i) for i in range(n)]
             positions(channel, t, states)
             outs = [None] * n
+            # Car.step phase by phase over all cars (the same results: the cars do not
+            # interact within a step), each phase's code and data warm for the next car
             for i in order:
-                outs[i] = cars[i].step(t, states[i], inboxes[i], returns[i], meas[i])
+                cars[i].estimate(meas[i])
+            prepared = [None] * n
+            for i in order:
+                prepared[i] = cars[i].prepare(t, states[i], inboxes[i], returns[i])
+            for i in order:
+                outs[i] = cars[i].act(prepared[i])
             for i in range(n):
                 if outs[i].message is not None:
                     channel.send(t, i, graph.receivers_of(i), outs[i].message)
