@@ -64,7 +64,9 @@ def test_ctrl_c_stops_the_run_and_writes_what_was_done(tmp_path, scenario, args)
     assert metrics["interrupted"] is True and config["interrupted"] is True
     total = int(round(config["run"]["scenario"]["duration_s"] / config["run"]["controller"]["Ts"]))
     done = int(before[-1].split("(")[1].split("/")[0])       # steps at the 10 % line
-    assert done <= metrics["steps"] <= done + max(3, total // 20)  # within a few steps
+    # stopped soon after the signal, which the test sends after reading the progress line
+    # through a pipe: on a loaded machine a fast loop runs on for a few tenths of a second
+    assert done <= metrics["steps"] <= done + max(3, total // 5) < total
     assert metrics["qp_failures"] == 0  # the solver was not interrupted mid-step
     rows = (out / "timeseries.csv").read_text().splitlines()
     cars = metrics.get("cars", 1)

@@ -93,7 +93,7 @@ class SpeedProfile(Frozen):
                 if t + 1e-9 < stopped_at + st.hold_s:
                     return 0.0
                 step = st.accel_after * dt
-                return float(np.clip(st.v_after, v_now - step, v_now + step))
+                return float(min(max(st.v_after, v_now - step), v_now + step))
             v = self._speed(s_point, v_now, dt, t)
             # the fastest speed from which the point still stops at s_m at `decel`
             room = max(st.s_m - s_point, 0.0)
@@ -133,7 +133,7 @@ class SpeedProfile(Frozen):
         if accel is None:
             return self.v0
         step = accel * dt
-        return float(np.clip(target, v_now - step, v_now + step))
+        return float(min(max(target, v_now - step), v_now + step))
 
 
 class LaneChange(Frozen):
