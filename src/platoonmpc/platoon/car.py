@@ -16,7 +16,8 @@ its own radar. One step:
    rejected; an accepted one corrects the filter (auxiliary, as in the paper);
 4. grade the links and let the supervisor choose the regime
    (:mod:`platoonmpc.supervisor`); move the gap reference toward its policy;
-5. the progress reference (the leader's virtual point; a follower's eq. (2) or its
+5. the progress reference (the leader's virtual point previewed over the horizon,
+   :meth:`~platoonmpc.sim.scenario.SpeedProfile.preview`; a follower's eq. (2) or its
    regime's, :mod:`.guidance`) and the rear-end row's front-car data (III-B.3);
 6. one controller step; broadcast the plan's position means and covariances and the regime.
 
