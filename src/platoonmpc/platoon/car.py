@@ -316,10 +316,8 @@ class Car:
                       neighbours_heard=prep.heard, regime=prep.regime, gap=prep.gap,
                       x_hat=x if self.estimator is not None else None, est_ms=prep.est_ms)
         if self.profile is not None:  # the virtual point moves on (after its use, as before)
-            self.v_pt = self.profile.speed(self.s_pt, self.v_pt, self.Ts, t, self._stopped_at)
-            self.s_pt += self.v_pt * self.Ts
-            if self._stopped_at is None and self.profile.at_stop(self.s_pt, self.v_pt):
-                self._stopped_at = t + self.Ts
+            self.s_pt, self.v_pt, self._stopped_at = self.profile.advance(
+                self.s_pt, self.v_pt, self.Ts, t, self._stopped_at)
         return out
 
     # ------------------------------------------------------------------ internals

@@ -105,7 +105,7 @@ class SpeedProfile(Frozen):
                 stopped_at: float | None = None) -> tuple[np.ndarray, np.ndarray]:
         """The virtual point's next ``n`` steps: progress [m] and speed [m/s] at the
         ``n + 1`` nodes ``t, t + dt, …`` (node 0 is the point now), advanced by the same
-        rule as the point itself (:meth:`speed`, then ``s += v dt``), so node k is where
+        rule as the point itself (:meth:`advance`), so node k is where
         the point will be k steps on. The profile is known in advance, so the leader's
         progress reference previews a coming speed change instead of reacting to the
         position error it leaves behind."""
@@ -114,12 +114,20 @@ class SpeedProfile(Frozen):
         s, v, stop = float(s_point), float(v_point), stopped_at
         s_out[0], v_out[0] = s, v
         for k in range(1, n + 1):
-            v = self.speed(s, v, dt, t + (k - 1) * dt, stop)
-            s += v * dt
-            if stop is None and self.at_stop(s, v):
-                stop = t + k * dt
+            s, v, stop = self.advance(s, v, dt, t + (k - 1) * dt, stop)
             s_out[k], v_out[k] = s, v
         return s_out, v_out
+
+    def advance(self, s_point: float, v_point: float, dt: float, t: float = 0.0,
+                stopped_at: float | None = None) -> tuple[float, float, float | None]:
+        """The virtual point one step ``dt`` on from time ``t``: ``(s, v, stopped_at)``
+        with the speed held over the step (:meth:`speed`), ``s += v dt``, and
+        ``stopped_at`` set to ``t + dt`` when the point comes to rest at the stop."""
+        v = self.speed(s_point, v_point, dt, t, stopped_at)
+        s = s_point + v * dt
+        if stopped_at is None and self.at_stop(s, v):
+            stopped_at = t + dt
+        return s, v, stopped_at
 
     def at_stop(self, s_point: float, v_point: float) -> bool:
         """Whether the point has come to rest at the stop (within 1 cm)."""
