@@ -385,6 +385,63 @@ def test_a_late_fix_is_applied_at_its_epoch(d, rate):
     assert b.dropped_late == 0
 
 
+def test_a_reading_without_sigma_uses_the_configured_one():
+    """A present slot whose σ is NaN is weighed with the sensor configuration's σ: the
+    same estimate, covariance and NIS as the reading carrying that σ."""
+    scfg = SensorConfig()
+    a, b = StateEstimator(PAPER_CAR, TS, None, scfg), StateEstimator(PAPER_CAR, TS, None, scfg)
+    plant, sensors = DualTrackPlant(seed=0), Sensors(scfg, 2)
+    x = np.array([0.0, 0.0, 0.2, 14.0, 0.0, 0.0])
+    plant.reset(x)
+    for est in (a, b):
+        est.reset(x)
+    for k in range(1, 41):
+        u = smooth_input(k * TS)
+        m = sensors.measure(k * TS, plant.step(u, TS))
+        blank = m.sigma.copy()
+        blank[[0, 4]] = math.nan                 # X and v_y without their σ
+        a.step(u, m)
+        b.step(u, Measurement(m.t, m.values, blank, m.age_s))
+        assert np.all(np.isfinite(b.x_))
+        np.testing.assert_allclose(b.x_, a.x_, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(b.P_, a.P_, rtol=1e-12, atol=1e-18)
+        assert b.nis_ == pytest.approx(a.nis_, rel=1e-12)
+
+
+def test_fix_is_applied_the_same_in_one_call_and_by_re_running():
+    """A fix one step late is applied, with the step's prediction, in one call; the same
+    reading split in two (the late slots first, as a prediction-free update of the
+    previous posterior at that epoch, then the fresh ones with the prediction) gives the
+    same posterior: the same algebra by the general path."""
+    scfg = SensorConfig()
+    one, two = StateEstimator(PAPER_CAR, TS, None, scfg), StateEstimator(PAPER_CAR, TS, None, scfg)
+    plant, sensors = DualTrackPlant(seed=1), Sensors(scfg, 6)
+    x = np.array([0.0, 0.0, -0.4, 18.0, 0.0, 0.0])
+    plant.reset(x)
+    first = sensors.measure(0.0, x)
+    for est in (one, two):
+        est.reset(x)
+        est.step(None, first)
+    nan3 = np.full(3, math.nan)
+    for k in range(1, 61):
+        u = smooth_input(k * TS)
+        m = sensors.measure(k * TS, plant.step(u, TS))
+        one.step(u, m)
+        late = np.isfinite(m.age_s) & (m.age_s > 0.5 * TS)
+        assert late[:3].all() and not late[3:].any()          # the RTK fix, 1 step late
+        # the late slots alone, at the previous epoch (no time passes) ...
+        v_l, a_l = m.values.copy(), m.age_s.copy()
+        v_l[3:], a_l[3:] = nan3, nan3
+        a_l[:3] = 0.0
+        two.step(None, Measurement(two.t_, v_l, m.sigma, a_l))
+        # ... then the fresh ones with the prediction
+        v_f, a_f = m.values.copy(), m.age_s.copy()
+        v_f[:3], a_f[:3] = nan3, nan3
+        two.step(u, Measurement(m.t, v_f, m.sigma, a_f))
+        np.testing.assert_allclose(two.x_, one.x_, rtol=0, atol=1e-10)
+        np.testing.assert_allclose(two.P_, one.P_, rtol=1e-9, atol=1e-16)
+
+
 def test_fixes_older_than_the_history_are_dropped():
     scfg, inputs, cut, late = late_streams(3, 10.0, 30)
     est = StateEstimator(PAPER_CAR, TS, EstimatorConfig(max_delay_steps=2), scfg)

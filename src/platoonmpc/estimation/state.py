@@ -76,22 +76,26 @@ stacked NIS), with as many degrees of freedom as slots used.
 rounded to whole steps, as :class:`~.sensors.Sensors` produces them) is applied at its
 epoch: the filter keeps its last ``max_delay_steps`` posteriors, inputs and readings,
 updates the posterior of step ``k − d`` with the late slots and re-runs the predictions and
-updates since. With one step of latency that is one extra prediction-free update per fix.
-Older readings are dropped and counted.
+updates since (there ``R``'s speed-scale term, for a scale that is not a state, takes the
+re-run's v̂_x). With one step of latency that is one prediction-free update per fix, in
+the same call as the step's prediction (Cost). Older readings are dropped and counted.
 
-Cost: one :meth:`StateEstimator.step` is two compiled CasADi calls through NumPy buffers
-(:mod:`platoonmpc.codegen`): the model's ``f_disc_jac``, and one function holding the
-covariance prediction, the scalar updates and the projection; a late fix adds one call.
-Measured with the default sensors (a fix one step late at every step): ≈ 30 µs median per
-step on a shared 2-core machine (tests/estimation/test_state_estimator.py::
-test_step_is_cheap prints it).
+Cost: a step is one compiled CasADi function (:mod:`platoonmpc.codegen`, through NumPy
+buffers) with the model's ``f_disc_jac`` inlined: the slots one step late update the
+previous posterior at their epoch, the prediction starts from that posterior and the
+fresh slots update it, in one call; absent slots (NaN) are masked inside, and a reading's
+pattern of slots (present, how late) is worked out once per pattern. Readings later than
+one step, and updates without a prediction, take one more call per epoch updated or
+re-run. Measured with the default sensors on a dual-track drive (2000 steps, best of 3,
+interleaved on a shared 2-core machine): ≈ 13 µs median per step, where three calls
+(Jacobian; late update; prediction and update) and NumPy work on the reading took 24 µs
+(tests/estimation/test_state_estimator.py::test_step_is_cheap prints it).
 """
 
 from __future__ import annotations
 
 import math
 from collections import deque
-from functools import lru_cache
 from typing import NamedTuple
 
 import casadi as ca
@@ -172,53 +176,92 @@ class Layout(NamedTuple):
 
 
 class _Entry:
-    """One step of the history: posterior, the input that led to it, its readings."""
+    """One step of the history: posterior, the input that led to it, its readings (a
+    list of ``(z, s, mask)``: the values, σ and 0/1 mask of the slots of one reading that
+    belong to this epoch; a late fix adds one)."""
 
-    __slots__ = ("x", "P", "u", "z", "r", "m")
+    __slots__ = ("x", "P", "u", "reads")
 
-    def __init__(self, x, P, u, z, r, m):
-        self.x, self.P, self.u, self.z, self.r, self.m = x, P, u, z, r, m
+    def __init__(self, x, P, u, reads):
+        self.x, self.P, self.u, self.reads = x, P, u, reads
+
+
+class _Pattern(NamedTuple):
+    """What a reading's pattern of slots (present, fresh, how late) means for the filter
+    (:meth:`StateEstimator._pattern`): the 0/1 mask of the fresh slots and its dof; the
+    ``(steps late, mask, dof)`` groups of the late ones, oldest first; the mask of the
+    slots exactly one step late (zeros if none); whether only such late slots exist (the
+    one-call path); whether a present slot lacks its σ."""
+
+    cur: np.ndarray
+    dof_cur: int
+    late: tuple
+    late1: np.ndarray
+    one_call: bool
+    fill_sigma: bool
 
 
 _N_VARYING = 7
 """The filter function's inputs that change from call to call (the first ones)."""
 
 
-@lru_cache(maxsize=None)
-def _filter_function(lay: Layout) -> ca.Function:
-    """The compiled filter algebra (module notes), independent of the vehicle model.
+def _function_key(lay: Layout, model: NominalModel):
+    """Cache key of :func:`_filter_function` (None: the model is not hashable)."""
+    key = (lay, type(model), model.params, model.Ts, model.n_sub,
+           getattr(model, "low_speed", None))
+    try:
+        hash(key)
+    except TypeError:
+        return None
+    return key
 
-    Inputs ``(x, xm, A, P, z, r, m, Ts, qw, qwl, qa, a, vlow, vfloor)``: the previous
-    posterior; the model's prediction ``f_nom(x, u)`` and Jacobian ``A``; the readings,
-    their variances, the 0/1 mask of the slots present; then what is constant from step to
+
+_FUNCTIONS: dict = {}
+"""Compiled filter functions by :func:`_function_key` (code, not state: each estimator
+calls them through its own buffers)."""
+
+
+def _filter_function(lay: Layout, model: NominalModel) -> ca.Function:
+    """The whole filter step as one compiled function (module notes, "Cost").
+
+    Inputs ``(x, P, u, z, s, ml, m, Ts, qw, qwl, qa, a, vlow, vfloor, rx, rk, pred)``: the
+    previous posterior and the input held since; one reading's values ``z`` and σ ``s``
+    (NaN where absent: only the masked slots are read) with the 0/1 masks ``ml`` of its
+    slots one step old and ``m`` of its fresh ones; then what is constant from step to
     step (:data:`_N_VARYING`: the buffers keep it): the step; the disturbance variances
     (base, extra at standstill), the additive diagonal ``Q_a``, the error states' decay
-    ``a`` (n; the first six unused); the standstill ramp's speed; the v_x floor. An update
-    without a prediction passes ``xm = x[:6]``, ``A = I``, zero variances and ``a = 1``.
-    Outputs ``(x⁺, P⁺, nis)``.
+    ``a`` (n; the first six unused); the standstill ramp's speed; the v_x floor; the
+    variance added to each reading's σ² for an error that is not a state (``rx``) and
+    ``rk`` × v_x² for the speed scale; ``pred`` = 1 to predict over ``Ts``, 0 for an
+    update alone (no time passes: ``F = I``, no process noise).
+
+    In order: the ``ml`` slots update ``(x, P)`` at their epoch (→ ``xe, Pe``), the
+    prediction by the model's own ``f_disc_jac`` (inlined, not re-derived), the ``m``
+    slots update it (→ ``xo, Po``); each update ends with the v_x floor's projection.
+    Outputs ``(xe, Pe, xo, Po, nis_l, nis_m)``.
     """
+    key = _function_key(lay, model)
+    fn = _FUNCTIONS.get(key) if key is not None else None
+    if fn is not None:
+        return fn
     n, ib, ik, ih, ig = lay
-    x, xm, A, P = (ca.SX.sym("x", n), ca.SX.sym("xm", NX), ca.SX.sym("A", NX, NX),
-                   ca.SX.sym("P", n, n))
+    x, P, u = ca.SX.sym("x", n), ca.SX.sym("P", n, n), ca.SX.sym("u", 2)
+    z, s, ml, m = (ca.SX.sym("z", NX), ca.SX.sym("s", NX), ca.SX.sym("ml", NX),
+                   ca.SX.sym("m", NX))
     Ts, vlow, vfloor = ca.SX.sym("Ts"), ca.SX.sym("vlow"), ca.SX.sym("vfloor")
     qw, qwl, qa, a = (ca.SX.sym("qw", 3), ca.SX.sym("qwl", 3), ca.SX.sym("qa", n),
                       ca.SX.sym("a", n))
-    z, r, m = ca.SX.sym("z", NX), ca.SX.sym("r", NX), ca.SX.sym("m", NX)
+    rx, rk, pred = ca.SX.sym("rx", NX), ca.SX.sym("rk"), ca.SX.sym("pred")
+    eye = ca.SX.eye(n)
 
-    F = ca.SX.eye(n)
-    F[:NX, :NX] = A
-    xp = xm
-    if n > NX:
-        for i in range(NX, n):
-            F[i, i] = a[i]
-        xp = ca.vertcat(xm, a[NX:] * x[NX:])
-    tt = ca.fmin(ca.fmax(xp[3] / vlow, 0.0), 1.0)
-    standstill = 1.0 - tt * tt * (3.0 - 2.0 * tt)     # 1 at rest, 0 from vlow on (C¹)
-    E = ca.SX.zeros(n, 3)
-    E[3, 0] = E[4, 1] = E[5, 2] = 1.0
-    G = 0.5 * Ts * (ca.SX.eye(n) + F) @ E              # ∫Φ ds E by the trapezoid rule
-    Pp = F @ P @ F.T + G @ ca.diag(qw + standstill * qwl) @ G.T + ca.diag(qa)
-    Pp = 0.5 * (Pp + Pp.T)
+    # the reading: absent slots (NaN) never reach the arithmetic (if_else is a select)
+    present = ml + m
+    zc = ca.if_else(present > 0, z, 0.0)
+    vx2 = x[3] * x[3]
+    r = []
+    for j in range(NX):
+        rj = s[j] * s[j] + rx[j] + (rk * vx2 if j in (3, 4) else 0.0)
+        r.append(ca.if_else(present[j] > 0, ca.fmax(rj, _R_FLOOR), 1.0))
 
     xs = ca.SX.sym("xs", n)
 
@@ -227,28 +270,58 @@ def _filter_function(lay: Layout) -> ca.Function:
     scale = 1.0 + err(ik)
     hs = [xs[0] + err(ig), xs[1] + err(ig + 1 if ig >= 0 else -1), xs[2] + err(ih),
           scale * xs[3], scale * xs[4], xs[5] + err(ib)]
-    eye = ca.SX.eye(n)
-    xo, Po, nis = xp, Pp, 0.0
-    for j, hj in enumerate(hs):
-        hv, H = ca.Function(f"h{j}", [xs], [hj, ca.jacobian(hj, xs)])(xo)
-        nu = z[j] - hv
-        if j == 2:   # heading: the innovation on the circle
-            nu = ca.atan2(ca.sin(nu), ca.cos(nu))
-        PHt = Po @ H.T
-        S = H @ PHt + r[j]
-        K = m[j] * PHt / S
-        xo = xo + K * nu
-        IKH = eye - K @ H
-        Po = IKH @ Po @ IKH.T + r[j] * (K @ K.T)
-        nis = nis + m[j] * nu * nu / S
-    Po = 0.5 * (Po + Po.T)
-    # v_x floor: move the mean onto v_x = floor along P's column (mean-only projection)
-    viol = xo[3] - vfloor
-    xo = ca.if_else(viol < 0, xo - Po[:, 3] * (viol / Po[3, 3]), xo)
+    hfun = [ca.Function(f"h{j}", [xs], [hj, ca.jacobian(hj, xs)]) for j, hj in enumerate(hs)]
+
+    def updates(xo, Po, mask):
+        """The scalar updates of the slots in ``mask`` (Joseph form), then the v_x floor:
+        the mean moved onto v_x = floor along P's column (mean-only projection)."""
+        nis = 0.0
+        for j in range(NX):
+            hv, H = hfun[j](xo)
+            nu = ca.if_else(mask[j] > 0, zc[j] - hv, 0.0)
+            if j == 2:   # heading: the innovation on the circle
+                nu = ca.atan2(ca.sin(nu), ca.cos(nu))
+            PHt = Po @ H.T
+            S = H @ PHt + r[j]
+            K = mask[j] * PHt / S
+            xo = xo + K * nu
+            IKH = eye - K @ H
+            Po = IKH @ Po @ IKH.T + r[j] * (K @ K.T)
+            nis = nis + mask[j] * nu * nu / S
+        Po = 0.5 * (Po + Po.T)
+        viol = xo[3] - vfloor
+        xo = ca.if_else(viol < 0, xo - Po[:, 3] * (viol / Po[3, 3]), xo)
+        return xo, Po, nis
+
+    xe, Pe, nis_l = updates(x, P, ml)
+    # prediction over Ts from the epoch's posterior (module notes: model, process noise)
+    fx, A = model.f_disc_jac(xe[:NX], u)[:2]
+    go = pred > 0
+    F = ca.SX.eye(n)
+    F[:NX, :NX] = ca.if_else(go, A, ca.SX.eye(NX))
+    xp = ca.if_else(go, fx, xe[:NX])
+    if n > NX:
+        for i in range(NX, n):
+            F[i, i] = ca.if_else(go, a[i], 1.0)
+        xp = ca.vertcat(xp, F[NX:, NX:] @ xe[NX:])
+    tt = ca.fmin(ca.fmax(xp[3] / vlow, 0.0), 1.0)
+    standstill = 1.0 - tt * tt * (3.0 - 2.0 * tt)     # 1 at rest, 0 from vlow on (C¹)
+    E = ca.SX.zeros(n, 3)
+    E[3, 0] = E[4, 1] = E[5, 2] = 1.0
+    G = 0.5 * Ts * (eye + F) @ E                       # ∫Φ ds E by the trapezoid rule
+    Q = G @ ca.diag(qw + standstill * qwl) @ G.T + ca.diag(qa)
+    Pp = F @ Pe @ F.T + pred * Q
+    Pp = 0.5 * (Pp + Pp.T)
+    xo, Po, nis_m = updates(xp, Pp, m)
     name = f"state_ekf_{n}_" + "_".join(str(i + 1) for i in lay[1:])   # 0: not a state
-    fn = ca.Function(name, [x, xm, A, P, z, r, m, Ts, qw, qwl, qa, a, vlow, vfloor],
-                     [ca.densify(xo), ca.densify(Po), nis])
-    return compiled(fn)
+    fn = ca.Function(name, [x, P, u, z, s, ml, m, Ts, qw, qwl, qa, a, vlow, vfloor, rx, rk,
+                            pred],
+                     [ca.densify(xe), ca.densify(Pe), ca.densify(xo), ca.densify(Po),
+                      nis_l, nis_m])
+    fn = compiled(fn)
+    if key is not None:
+        _FUNCTIONS[key] = fn
+    return fn
 
 
 class StateEstimator:
@@ -300,32 +373,28 @@ class StateEstimator:
         lay, n = self.layout, self.layout.n
         gyro, head = sc.gyro_bias_sigma_dps * _DEG, sc.heading_bias_sigma_deg * _DEG
         self._prior_var = np.array([e[0] for e in extras])
-        self._jac = Buffered(compiled(_dense_jacobian(model)))
-        self._qw = np.array([cfg.q_accel_x_mps2, cfg.q_accel_y_mps2,
-                             cfg.q_yaw_accel_radps2]) ** 2
-        self._qwl = np.array([cfg.q_low_accel_x_mps2, cfg.q_low_accel_y_mps2,
-                              cfg.q_low_yaw_accel_radps2]) ** 2
-        self._qa = np.array([cfg.q_pos_m ** 2, cfg.q_pos_m ** 2, cfg.q_heading_rad ** 2,
-                             0.0, 0.0, 0.0] + [e[2] for e in extras])
-        self._decay = np.array([1.0] * NX + [e[1] for e in extras])
-        self._ones, self._zeros, self._z3, self._eye6 = (np.ones(n), np.zeros(n),
-                                                         np.zeros(3), np.eye(NX))
-        self._vfloor = _NO_FLOOR if cfg.vx_floor_mps is None else float(cfg.vx_floor_mps)
-        # the filter through two sets of buffers, their constant inputs filled once: a
-        # prediction and update, and an update alone (no time passes)
-        self._kf_predict = _with_constants(_filter_function(lay), (
-            self.Ts, self._qw, self._qwl, self._qa, self._decay, cfg.low_speed_mps,
-            self._vfloor))
-        self._kf_update = _with_constants(_filter_function(lay), (
-            self.Ts, self._z3, self._z3, self._zeros, self._ones, cfg.low_speed_mps,
-            self._vfloor))
-        self._masks: dict = {}  # (present, steps) of a reading -> its masks (_split)
+        qw = np.array([cfg.q_accel_x_mps2, cfg.q_accel_y_mps2, cfg.q_yaw_accel_radps2]) ** 2
+        qwl = np.array([cfg.q_low_accel_x_mps2, cfg.q_low_accel_y_mps2,
+                        cfg.q_low_yaw_accel_radps2]) ** 2
+        qa = np.array([cfg.q_pos_m ** 2, cfg.q_pos_m ** 2, cfg.q_heading_rad ** 2,
+                       0.0, 0.0, 0.0] + [e[2] for e in extras])
+        decay = np.array([1.0] * NX + [e[1] for e in extras])
+        vfloor = _NO_FLOOR if cfg.vx_floor_mps is None else float(cfg.vx_floor_mps)
         # an error that is not a state joins R as white noise: its variance
+        r_extra = np.array([0.0 if has["gnss"] else sc.gnss_bias_sigma_m ** 2] * 2
+                           + [0.0 if has["head"] else head ** 2, 0.0, 0.0,
+                              0.0 if has["gyro"] else gyro ** 2])   # turn-on part
+        r_scale = 0.0 if has["scale"] else sc.speed_scale_sigma ** 2  # × v_x²
         self._sigma_cfg = np.nan_to_num(np.array(sc.white_sigma()))
-        self._r_extra = np.array([0.0 if has["gnss"] else sc.gnss_bias_sigma_m ** 2] * 2
-                                 + [0.0 if has["head"] else head ** 2, 0.0, 0.0,
-                                    0.0 if has["gyro"] else gyro ** 2])   # turn-on part
-        self._r_scale = 0.0 if has["scale"] else sc.speed_scale_sigma ** 2  # × v_x²
+        self._zeros6, self._ones6, self._u0 = np.zeros(NX), np.ones(NX), np.zeros(2)
+        # the filter through two sets of buffers, their constant inputs filled once: a
+        # prediction (with the updates around it), and an update alone (no time passes)
+        fn = _filter_function(lay, model)
+        self._kf_step = _with_constants(fn, (
+            self.Ts, qw, qwl, qa, decay, cfg.low_speed_mps, vfloor, r_extra, r_scale, 1.0))
+        self._kf_update = _with_constants(fn, (
+            self.Ts, qw, qwl, qa, decay, cfg.low_speed_mps, vfloor, r_extra, r_scale, 0.0))
+        self._patterns: dict = {}  # a reading's slot pattern -> its _Pattern
         self._hist: deque[_Entry] = deque(maxlen=cfg.max_delay_steps + 1)
         self.dropped_late = 0
         self.reset(np.zeros(NX))
@@ -399,7 +468,7 @@ class StateEstimator:
             k = P0.shape[0]
             P[:k, :k] = P0
         self._hist.clear()
-        self._hist.append(_Entry(x, P, None, np.zeros(NX), np.ones(NX), np.zeros(NX)))
+        self._hist.append(_Entry(x, P, None, []))
         self.t_ = float(t0)
         self.nis_, self.nis_dof_ = math.nan, 0
 
@@ -424,34 +493,48 @@ class StateEstimator:
         predict = u_applied is not None
         t_new = self.t_ + self.Ts if predict else self.t_
         if measurement is None:
-            cur = z = r = None
-            late = ()
+            pat, z, s = _NO_READING, self._zeros6, self._ones6
         else:
             if abs(measurement.t - t_new) > 1e-6:
                 raise ValueError(f"measurement at t = {measurement.t!r} s, expected "
                                  f"{t_new!r} s (one Ts = {self.Ts} s per step)")
-            cur, z, r, late = self._split(measurement)
-        nis, dof = 0.0, 0
-        for d, mask in late:                 # oldest first, at their epochs
-            nis_d, dof_d = self._apply_late(d + (not predict), mask, z, r)
-            nis, dof = nis + nis_d, dof + dof_d
-        last = self._hist[-1]
-        m = self._zeros[:NX] if cur is None else cur
-        if cur is None:
-            z, r = self._zeros[:NX], self._ones[:NX]
+            pat, z, s = self._pattern(measurement)
+        hist = self._hist
+        last = hist[-1]
         if predict:
-            u = np.asarray(u_applied, dtype=float).reshape(2)
-            x, P, nis_c = self._predict_update(last.x, last.P, u, z, r, m)
-            self._hist.append(_Entry(x, P, u, z, r, m))
-        elif cur is not None:
-            last.x, last.P, nis_c = self._update(last.x, last.P, z, r, m)
-            last.z, last.r, last.m = _merge(last, z, r, m)
-        dof_c = 0 if cur is None else int(m.sum())
-        if dof_c:
-            nis, dof = nis + nis_c, dof + dof_c
+            u = np.array(u_applied, dtype=float).reshape(2)
+        if predict and pat.one_call and self.cfg.max_delay_steps >= 1:
+            # the usual step: the fix one step old at its epoch, the prediction, the fresh
+            # readings, in one call
+            xe, Pe, xo, Po, nis_l, nis_m = self._kf_step(last.x, last.P, u, z, s,
+                                                          pat.late1, pat.cur)
+            nis = float(nis_m[0])
+            if pat.late:
+                last.x, last.P = xe.copy(), Pe.copy()
+                last.reads.append((z, s, pat.late1))
+                nis += float(nis_l[0])
+            hist.append(_Entry(xo.copy(), Po.copy(), u, [(z, s, pat.cur)]))
+            dof = pat.dof_cur + (pat.late[0][2] if pat.late else 0)
+        else:
+            nis, dof = 0.0, 0
+            for d, mask, dof_d in pat.late:      # oldest first, at their epochs
+                nis_d, used = self._apply_late(d + (not predict), mask, dof_d, z, s)
+                nis, dof = nis + nis_d, dof + used
+            last = hist[-1]
+            if predict:
+                _, _, xo, Po, _, nis_m = self._kf_step(last.x, last.P, u, z, s,
+                                                       self._zeros6, pat.cur)
+                hist.append(_Entry(xo.copy(), Po.copy(), u, [(z, s, pat.cur)]))
+            elif pat.dof_cur:
+                _, _, xo, Po, _, nis_m = self._kf_update(last.x, last.P, self._u0, z, s,
+                                                         self._zeros6, pat.cur)
+                last.x, last.P = xo.copy(), Po.copy()
+                last.reads.append((z, s, pat.cur))
+            if pat.dof_cur:
+                nis, dof = nis + float(nis_m[0]), dof + pat.dof_cur
         self.t_ = t_new
         self.nis_, self.nis_dof_ = (nis, dof) if dof else (math.nan, 0)
-        return self._hist[-1].x[:NX].copy()
+        return hist[-1].x[:NX].copy()
 
     def nees(self, x_true, biases: SensorBiases | None = None) -> float:
         """Normalised estimation error squared ``eᵀ P⁻¹ e`` against the truth.
@@ -481,48 +564,42 @@ class StateEstimator:
         return float(e @ np.linalg.solve(P, e))
 
     # ------------------------------------------------------------------ internals
-    def _split(self, meas: Measurement):
-        """Mask of the fresh slots, readings (NaN → 0), variances, late groups."""
-        v = meas.values
-        present = v == v                                   # not NaN
-        z = np.where(present, v, 0.0)
-        s = np.where(np.isnan(meas.sigma), self._sigma_cfg, meas.sigma)
-        r = s * s + self._r_extra
-        if self._r_scale:
-            vx2 = self._hist[-1].x[3] ** 2
-            r[3] += self._r_scale * vx2
-            r[4] += self._r_scale * vx2
-        np.maximum(r, _R_FLOOR, out=r)
-        steps = np.rint(np.where(present, meas.age_s, 0.0) / self.Ts)
-        key = (present.tobytes(), steps.tobytes())  # the sensors' pattern, step after step
-        masks = self._masks.get(key)
-        if masks is None:
-            if len(self._masks) >= 256:  # (a few patterns in practice)
-                self._masks.clear()
-            masks = self._masks[key] = _masks(present, steps)
-        return masks[0], z, r, masks[1]
+    def _pattern(self, meas: Measurement):
+        """The reading's :class:`_Pattern` (cached: the sensors repeat a few patterns),
+        its values and σ (copies; σ filled from the configuration where absent)."""
+        # NaN where a slot has no value or no age: not a reading (ages in whole steps)
+        steps = np.rint(meas.age_s / self.Ts) + meas.values * 0.0
+        key = steps.tobytes() + (meas.sigma * 0.0).tobytes()
+        pat = self._patterns.get(key)
+        if pat is None:
+            if len(self._patterns) >= 256:  # (a few patterns in practice)
+                self._patterns.clear()
+            pat = self._patterns[key] = _pattern_of(steps, np.isnan(meas.sigma))
+        s = meas.sigma.copy()
+        if pat.fill_sigma:
+            s = np.where(np.isnan(s), self._sigma_cfg, s)
+        return pat, meas.values.copy(), s
 
-    def _predict_update(self, x, P, u, z, r, m):
-        xm, A = self._jac(x[:NX], u)
-        return _outputs(self._kf_predict(x, xm, A, P, z, r, m))
-
-    def _update(self, x, P, z, r, m):
-        return _outputs(self._kf_update(x, x[:NX], self._eye6, P, z, r, m))
-
-    def _apply_late(self, back: int, mask, z, r) -> tuple[float, int]:
-        """Apply the slots of ``mask`` at their epoch ``hist[-back]``; re-run the steps since."""
+    def _apply_late(self, back: int, mask, dof: int, z, s) -> tuple[float, int]:
+        """Apply the slots of ``mask`` at their epoch ``hist[-back]``; re-run the steps
+        since. Returns the NIS and the dof applied (0 when the epoch is too old)."""
         hist = self._hist
         j = len(hist) - back
         if j < 0 or back > self.cfg.max_delay_steps:
-            self.dropped_late += int(mask.sum())
+            self.dropped_late += dof
             return 0.0, 0
         ent = hist[j]
-        ent.x, ent.P, nis = self._update(ent.x, ent.P, z, r, mask)
-        ent.z, ent.r, ent.m = _merge(ent, z, r, mask)
+        _, _, xo, Po, _, nis = self._kf_update(ent.x, ent.P, self._u0, z, s, self._zeros6,
+                                               mask)
+        ent.x, ent.P = xo.copy(), Po.copy()
+        ent.reads.append((z, s, mask))
+        nis = float(nis[0])
         for i in range(j + 1, len(hist)):
             e, prev = hist[i], hist[i - 1]
-            e.x, e.P, _ = self._predict_update(prev.x, prev.P, e.u, e.z, e.r, e.m)
-        return nis, int(mask.sum())
+            ze, se, me = _merged(e.reads)
+            xo, Po = self._kf_step(prev.x, prev.P, e.u, ze, se, self._zeros6, me)[2:4]
+            e.x, e.P = xo.copy(), Po.copy()
+        return nis, dof
 
 
 def _error_states(cfg: EstimatorConfig, sc: SensorConfig, Ts: float):
@@ -559,38 +636,36 @@ def _with_constants(fn: ca.Function, constants) -> Buffered:
     return buf
 
 
-def _outputs(out) -> tuple[np.ndarray, np.ndarray, float]:
-    """``(x⁺, P⁺, nis)`` of a filter call, copied out of its buffers."""
-    xo, Po, nis = out
-    return xo.copy(), Po.copy(), float(nis[0])
-
-
-def _masks(present: np.ndarray, steps: np.ndarray):
-    """The 0/1 mask of a reading's fresh slots and the ``(steps late, mask)`` groups of
-    its late ones, oldest first (read-only: :meth:`StateEstimator._split` keeps them)."""
+def _pattern_of(steps: np.ndarray, no_sigma: np.ndarray) -> _Pattern:
+    """The :class:`_Pattern` of a reading whose slots are ``steps`` old (NaN: absent);
+    its masks are read-only (:meth:`StateEstimator._pattern` keeps them)."""
+    present = steps == steps
     cur = (present & (steps <= 0)).astype(float)
     late = []
     if (steps[present] > 0).any():
         for d in sorted(set(steps[present & (steps > 0)].tolist()), reverse=True):
-            late.append((int(d), (present & (steps == d)).astype(float)))
-    for mask in [cur] + [mk for _, mk in late]:
+            mask = (present & (steps == d)).astype(float)
+            late.append((int(d), mask, int(mask.sum())))
+    late1 = late[0][1] if len(late) == 1 and late[0][0] == 1 else np.zeros(NX)
+    for mask in [cur, late1] + [mk for _, mk, _ in late]:
         mask.setflags(write=False)
-    return cur, tuple(late)
+    return _Pattern(cur, int(cur.sum()), tuple(late), late1,
+                    not late or (len(late) == 1 and late[0][0] == 1),
+                    bool((present & no_sigma).any()))
 
 
-def _merge(ent: _Entry, z, r, m):
-    """The entry's readings with the slots of ``m`` replaced (for later re-runs)."""
-    sel = m > 0
-    return np.where(sel, z, ent.z), np.where(sel, r, ent.r), np.maximum(ent.m, m)
+_NO_READING = _pattern_of(np.full(NX, np.nan), np.zeros(NX, dtype=bool))
 
 
-def _dense_jacobian(model: NominalModel) -> ca.Function:
-    """``(x, u) -> (f_nom(x, u), A)``: the model's own ``f_disc_jac`` (inlined, not
-    re-derived) with ``A`` dense, as :class:`~platoonmpc.codegen.Buffered`'s NumPy
-    buffers need (a structurally sparse output would fill only its non-zeros)."""
-    x, u = ca.SX.sym("x", NX), ca.SX.sym("u", 2)
-    xn, A, _ = model.f_disc_jac(x, u)
-    return ca.Function("state_ekf_model", [x, u], [xn, ca.densify(A)])
+def _merged(reads):
+    """One epoch's readings ``(z, s, mask)`` merged slot by slot (for a re-run)."""
+    z, s, m = reads[0]
+    if len(reads) > 1:
+        z, s, m = z.copy(), s.copy(), m.copy()
+        for zr, sr, mr in reads[1:]:
+            sel = mr > 0
+            z[sel], s[sel], m[sel] = zr[sel], sr[sel], 1.0
+    return z, s, m
 
 
 def _check_low_speed_stability(model: NominalModel) -> None:
