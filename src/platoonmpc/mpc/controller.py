@@ -14,6 +14,8 @@ Each :meth:`MpccController.step`:
 
 Steps 1 and 3, and the lane margin and rear-end bound, are those of every receding-horizon
 controller here (:class:`~platoonmpc.mpc.horizon.RecedingHorizonController`).
+:meth:`MpccController.step_phases` is the same step in three phases (up to the QP's
+build, its solve, the rest), for a world that runs each phase for several cars in turn.
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ import numpy as np
 from ..qp import QpStatus, make_solver
 from ..vehicle.params import VehicleParams
 from .condensed import CondensedBuilder
-from .horizon import Context, RecedingHorizonController, StepResult
+from .horizon import Context, RecedingHorizonController, StepResult, run_phases
 from .model import NX, Residual
 from .problem import MpccProblem
 from .stage import P_FRIC, P_GP
@@ -66,7 +68,21 @@ class MpccController(RecedingHorizonController):
 
     def step(self, state6: np.ndarray, t: float, ctx: Context) -> StepResult:
         """One control step from the measured plant state ``[X, Y, φ, v_x, v_y, ω]``."""
-        t_start = time.perf_counter()
+        return run_phases(self._phases(state6, t, ctx))
+
+    def step_phases(self, state6: np.ndarray, t: float, ctx: Context):
+        """:meth:`step` as a generator that yields after each QP's build and after its
+        solve (module notes of :mod:`~platoonmpc.mpc.horizon`); ``timings["step_ms"]``
+        counts this controller's phases only. A subclass or an instance with a ``step`` of
+        its own runs that in one phase."""
+        if type(self).step is not MpccController.step or "step" in vars(self):
+            return self.step(state6, t, ctx)
+        return (yield from self._phases(state6, t, ctx))
+
+    def _phases(self, state6: np.ndarray, t: float, ctx: Context):
+        clock = time.perf_counter
+        t_start = clock()
+        away = 0.0  # time between the phases, when other controllers run [s]
         cfg, N = self.cfg, self.cfg.N
         errors = self._begin(state6, ctx.reference)
         # eq. (8) along the scheduling trajectory, pre-QP; its frame is the first pass's
@@ -79,20 +95,27 @@ class MpccController(RecedingHorizonController):
         worst, qp_ms, build_ms, iters, sol = QpStatus.SOLVED, 0.0, 0.0, 0, None
         solver_ms = 0.0
         self.solver.advance()  # a new control step: warm starts move one stage
+        condenser = self.condenser
         for k in range(cfg.sqp_passes):
-            tb = time.perf_counter()
+            tb = clock()
             frame = frame0 if k == 0 else ctx.reference.frame(xbar[:, 6])
             if self._gp_rows:  # GP mean and Jacobian at this pass's point (eqs. 5–7)
                 self.problem.P_rows[:N, P_GP] = tight.gp_rows if k == 0 else \
                     self.gp_layer.mean_rows(xbar, ubar, self.u_prev)
-            if self.condenser is not None:
-                qp = self.condenser.build(xbar, ubar, self.u_prev, frame, ctx.s_ref, margin, s_max)
-                build_ms += 1e3 * (time.perf_counter() - tb)
+            if condenser is not None:
+                qp = condenser.build(xbar, ubar, self.u_prev, frame, ctx.s_ref, margin, s_max)
+                build_ms += 1e3 * (clock() - tb)
+                ty = clock()
+                yield
+                away += clock() - ty
                 sol = self.solver.solve_condensed(qp)
             else:
                 qp = self.problem.build(xbar, ubar, self.u_prev, frame, ctx.s_ref, margin, s_max)
-                build_ms += 1e3 * (time.perf_counter() - tb)
+                build_ms += 1e3 * (clock() - tb)
                 sol = self.solver.solve(qp)
+            ty = clock()
+            yield
+            away += clock() - ty
             qp_ms += sol.solve_ms
             solver_ms += float(sol.info.get("solver_ms", math.nan))
             iters += max(sol.iterations, 0)
@@ -107,6 +130,6 @@ class MpccController(RecedingHorizonController):
         if worst == QpStatus.SOLVED and self._admissible(ubar[0]):
             self.xbar, self.ubar = xbar, ubar
             u, slack = ubar[0], sol.slack
-        return self._result(t, t_start, worst, u, slack, errors, tight, margin,
+        return self._result(t, t_start + away, worst, u, slack, errors, tight, margin,
                             (qp_ms, build_ms, iters, gp_ms), state_cov=ctx.state_cov,
                             qp_solver_ms=solver_ms)

@@ -32,9 +32,16 @@ variance matched to its innovations (``gp.trust``). ``counters["gp_distrust_step
 ``counters["gp_distrust_episodes"]``; per step ``timings["gp_distrust"]`` (0/1: this step
 ran distrusted) and ``timings["gp_nis"]`` (the window's mean NIS).
 
+**Phases.** :meth:`RecedingHorizonController.step_phases` is the step as a generator
+that yields between its phases and returns the :class:`StepResult`; :func:`run_lockstep`
+runs each phase for a group of controllers before the next phase (their steps do not
+interact), which keeps each phase's code warm in the caches — the compiled condensing
+alone is ≈ 0.6 MB of machine code. The results are those of :meth:`step` one car after
+the other.
+
 Subclasses implement ``step``: the SQP/RTI with QPs
-(:class:`~platoonmpc.mpc.controller.MpccController`) and the NLP solved to convergence
-(:class:`~platoonmpc.mpc.nmpc.NmpcController`).
+(:class:`~platoonmpc.mpc.controller.MpccController`, in phases) and the NLP solved to
+convergence (:class:`~platoonmpc.mpc.nmpc.NmpcController`, one phase).
 """
 
 from __future__ import annotations
@@ -62,6 +69,39 @@ from .uncertainty import rear_end_margin
 log = logging.getLogger(__name__)
 _TWO_PI = 2.0 * math.pi
 SLACK_EVENT = 1e-4  # a step whose largest soft-row violation exceeds this is counted [row units]
+
+
+LOCKSTEP_GROUP = 5
+"""Controllers whose phases :func:`run_lockstep` interleaves: more keep the code as warm,
+but their QP data (≈ 0.3 MB each) then no longer stay in a 2 MB level-2 cache."""
+
+
+def run_phases(phases):
+    """Run a phase generator (:meth:`RecedingHorizonController.step_phases`) to its end;
+    its return value."""
+    while True:
+        try:
+            next(phases)
+        except StopIteration as done:
+            return done.value
+
+
+def run_lockstep(phases: list, group: int = LOCKSTEP_GROUP) -> list:
+    """Run phase generators ``group`` at a time, each phase for all of a group before the
+    next phase; their return values, in order."""
+    out = [None] * len(phases)
+    for lo in range(0, len(phases), group):
+        live = range(lo, min(lo + group, len(phases)))
+        while live:
+            more = []
+            for i in live:
+                try:
+                    next(phases[i])
+                    more.append(i)
+                except StopIteration as done:
+                    out[i] = done.value
+            live = more
+    return out
 
 
 @dataclass
@@ -226,6 +266,12 @@ class RecedingHorizonController:
         self.counters = {"qp_failures": 0, "fallback_shifted": 0, "fallback_brake": 0,
                          "slack_events": 0, "plan_resets": 0, "cov_saturations": 0,
                          "gp_distrust_steps": 0, "gp_distrust_episodes": 0}
+
+    def step_phases(self, state6: np.ndarray, t: float, ctx: Context):
+        """:meth:`step` as a generator over its phases (module notes), returning the
+        :class:`StepResult`; here one phase, the subclass's ``step``."""
+        return self.step(state6, t, ctx)
+        yield  # a generator  # noqa: unreachable
 
     def reset(self, state6: np.ndarray, reference, u0=(0.0, 0.0)) -> None:
         """Initialise the plan from a measured state: constant speed along the path."""

@@ -41,7 +41,7 @@ from ..comm.plausibility import PlausibilityChecker, PlausibilityConfig
 from ..estimation.predecessor import (PredecessorConfig, PredecessorEstimator, path_speed,
                                       v2v_measurement)
 from ..estimation.radar import RadarConfig
-from ..mpc.horizon import Context, StepResult
+from ..mpc.horizon import Context, StepResult, run_phases
 from ..supervisor.links import LinkMonitor
 from ..supervisor.regime import GapReference, Supervisor, SupervisorConfig
 from ..vehicle.params import VehicleParams
@@ -297,9 +297,18 @@ class Car:
     def act(self, prep: "_Prepared") -> CarStep:
         """Phase 3 of :meth:`step`: the controller's step on :meth:`prepare`'s context and
         the broadcast of its plan."""
+        return run_phases(self.act_phases(prep))
+
+    def act_phases(self, prep: "_Prepared"):
+        """:meth:`act` as a generator over the controller's phases
+        (:meth:`~platoonmpc.mpc.horizon.RecedingHorizonController.step_phases`; one phase
+        for a controller without them), returning the :class:`CarStep`: a world runs the
+        phases of several cars in turn with :func:`~platoonmpc.mpc.horizon.run_lockstep`."""
         t, x, ctx, front_s, front_sigma = prep.t, prep.x, prep.ctx, prep.ctx.front_s, \
             prep.ctx.front_sigma
-        res = self.controller.step(x, t, ctx)
+        phases = getattr(self.controller, "step_phases", None)
+        res = (yield from phases(x, t, ctx)) if phases is not None else \
+            self.controller.step(x, t, ctx)
         self._s_own = res.s0
         self._u_applied = res.command
         cov = res.cov_pred[:, :2, :2] if res.cov_pred is not None else self._zero_cov

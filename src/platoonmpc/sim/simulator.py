@@ -31,6 +31,7 @@ from tqdm import tqdm
 from ..comm.channel import Channel, make_channel
 from ..errors import ConfigError
 from ..mpc.controller import MpccController
+from ..mpc.horizon import run_lockstep
 from ..mpc.nmpc import NmpcController
 from ..estimation.radar import Radar, Target
 from ..estimation.sensors import Sensors
@@ -258,8 +259,10 @@ def _simulate(run: RunConfig, *, progress, controllers, plants, channel, order,
             prepared = [None] * n
             for i in order:
                 prepared[i] = cars[i].prepare(t, states[i], inboxes[i], returns[i])
-            for i in order:
-                outs[i] = cars[i].act(prepared[i])
+            # the controllers' own phases too, a few cars at a time (mpc.horizon notes)
+            for i, out in zip(order, run_lockstep([cars[i].act_phases(prepared[i])
+                                                   for i in order])):
+                outs[i] = out
             for i in range(n):
                 if outs[i].message is not None:
                     channel.send(t, i, graph.receivers_of(i), outs[i].message)
