@@ -307,3 +307,23 @@ def test_decoding_copies_out_of_a_mutable_buffer():
     back = V2VMessage.from_bytes(buf)
     buf[48:48 + 80] = bytes(80)
     assert back == m
+
+
+def test_zero_covariance_fast_paths_give_the_constructors_bytes_and_message():
+    """Without the GP every covariance is +0.0: encode and decode skip the covariance
+    work; the bytes and the decoded message are those of the general path (a -0.0 entry,
+    which is not the zero bytes on the wire, takes the general path)."""
+    rng = np.random.default_rng(5)
+    xy = rng.normal(size=(21, 7))[:, :2] * 100.0     # a strided view, as a plan's columns
+    for cov in (np.zeros((21, 2, 2)), np.where(np.eye(2) > 0, -0.0, 0.0) * np.ones((21, 1, 1))):
+        args = (4, 9, 3.2, 0.1, 4.75, 1.9, 1, xy, cov, 2.5, 18.0)
+        wire = V2VMessage.encode(*args)
+        assert wire == V2VMessage(*args).to_bytes()
+        msg = V2VMessage.from_bytes(wire)
+        assert msg == V2VMessage(*args)
+        assert not msg.cov.flags.writeable and not msg.xy.flags.writeable
+        assert np.array_equal(np.signbit(msg.cov), np.signbit(cov))
+    bad = xy.copy()
+    bad[3, 1] = np.nan
+    with pytest.raises(MessageError, match="xy"):
+        V2VMessage.encode(4, 9, 3.2, 0.1, 4.75, 1.9, 1, bad, np.zeros((21, 2, 2)))

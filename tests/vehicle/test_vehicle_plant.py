@@ -291,3 +291,24 @@ def test_a_stopped_car_with_its_wheels_turned_stays_put(delta):
     moved = np.hypot(*(rest[-1, :2] - rest[0, :2]))
     assert moved < 0.01
     assert np.abs(rest[:, 4]).max() < 0.01 and np.abs(rest[:, 5]).max() < 0.01
+
+
+@pytest.mark.parametrize("n_sub", [1, 7, 40])
+def test_period_integrator_is_the_chain_of_compiled_steps_bit_for_bit(n_sub):
+    """The chain compiled as one C loop gives the numbers of plant_integrator's MX chain
+    of the compiled RK4 step, on random states, inputs, noise and disturbances."""
+    from platoonmpc.codegen import Buffered
+    from platoonmpc.vehicle.plant import period_integrator
+    from platoonmpc.vehicle.plant_model import plant_integrator
+    from platoonmpc.vehicle.plant_params import PlantParams
+
+    p = PlantParams()
+    ref, new = Buffered(plant_integrator(p, n_sub)), Buffered(period_integrator(p, n_sub))
+    rng = np.random.default_rng(n_sub)
+    for i in range(400):
+        z = np.r_[rng.normal(0, 100, 2), rng.normal(0, 3), rng.uniform(-1, 40), rng.normal(),
+                  rng.normal(0, 0.5), rng.normal(0, 0.1), rng.uniform(-1, 1), rng.normal(0, 3, 2)]
+        u = np.r_[rng.uniform(-1.2, 1.2), rng.normal(0, 0.2)]
+        w = rng.normal(0, 0.1, 3) * (i % 2)
+        e = np.r_[rng.normal(0, 5, 2) * (i % 3 > 0), 1.0, rng.uniform(0.3, 1.0, 3)]
+        assert np.array_equal(ref(z, u, w, e, 0.1 / n_sub)[0], new(z, u, w, e, 0.1 / n_sub)[0])

@@ -207,9 +207,10 @@ class V2VMessage:
                 and _REGIME_OF.get(regime) is not None
                 and _plain_scalars(t_send, dt, length_m, width_m, formation_offset_m,
                                    speed_mps)):
-            if (cov[:, 0, 1] == cov[:, 1, 0]).all():
+            zero = not cov.view(np.uint64).any()  # all +0.0: symmetric
+            if zero or (cov[:, 0, 1] == cov[:, 1, 0]).all():
                 wire = _pack(sender, seq, int(regime), t_send, dt, length_m, width_m,
-                             formation_offset_m, speed_mps, xy, cov, check=True)
+                             formation_offset_m, speed_mps, xy, cov, check=True, zero=zero)
                 if wire is not None:
                     return wire
         return cls(sender, seq, t_send, dt, length_m, width_m, regime, xy, cov,
@@ -264,6 +265,18 @@ class V2VMessage:
                                f"got {reserved}")
         arr = np.frombuffer(buf, dtype="<f8", count=5 * n, offset=_HEADER.size)
         u = arr[2 * n:].reshape(n, 3)
+        if (buf[_HEADER.size + 16 * n:end] == _zero_bytes(24 * n) and regime in _REGIME_OF
+                and _plain_scalars(t_send, dt, length, width, offset, speed)):
+            # covariances all +0.0 (no GP): finite and PSD, one shared read-only array
+            xy = arr[:2 * n].reshape(n, 2).copy()  # private: ``data`` may be mutable
+            if np.isfinite(xy).all():
+                xy.setflags(write=False)
+                msg = object.__new__(cls)
+                msg.__dict__.update(sender=sender, seq=seq, t_send=t_send, dt=dt,
+                                    length_m=length, width_m=width, regime=_REGIME_OF[regime],
+                                    xy=xy, cov=_zero_cov(n), formation_offset_m=offset,
+                                    speed_mps=speed)
+                return msg
         # The fields as decoded are what the constructor would store when they pass its
         # tests at once (one finiteness test over the whole payload, the ranges, the
         # positive semi-definite fast path): then they are not validated a second time.
@@ -322,21 +335,51 @@ _REGIME_OF = {int(r): r for r in Regime}
 
 def _pack(sender: int, seq: int, regime: int, t_send: float, dt: float, length: float,
           width: float, offset: float, speed: float, xy: np.ndarray, cov: np.ndarray, *,
-          check: bool = False) -> bytes | None:
+          check: bool = False, zero: bool | None = None) -> bytes | None:
     """The wire bytes of validated fields (``cov`` (n, 2, 2), exactly symmetric).
 
     ``check``: first test the packed payload as the constructor would accept it at once
-    (finite, positive semi-definite fast path); None if it does not pass.
+    (finite, positive semi-definite fast path); None if it does not pass. ``zero``:
+    whether every entry of ``cov`` is +0.0 (None: find out).
     """
     n = xy.shape[0]
+    head = _HEADER.pack(MAGIC, MESSAGE_VERSION, regime, sender, seq, n, 0, t_send, dt,
+                        length, width, offset, speed)
+    if zero or (zero is None and not cov.view(np.uint64).any()):
+        # all +0.0 (no GP): finite, PSD, and zero bytes on the wire
+        if check and not np.isfinite(xy).all():
+            return None
+        body = head + xy.astype("<f8", copy=False).tobytes() + _zero_bytes(24 * n)
+        return body + _CRC.pack(zlib.crc32(body))
     wire_cov = cov.reshape(n, 4).take(_WIRE_OF_FLAT, axis=1)   # (xx, xy, yy) per node
     payload = np.concatenate((xy.reshape(-1), wire_cov.reshape(-1)))
     if check and not (np.isfinite(payload).all() and _wire_cov_ok(wire_cov)):
         return None
-    head = _HEADER.pack(MAGIC, MESSAGE_VERSION, regime, sender, seq, n, 0, t_send, dt,
-                        length, width, offset, speed)
     body = head + payload.astype("<f8", copy=False).tobytes()
     return body + _CRC.pack(zlib.crc32(body))
+
+
+_ZERO_BYTES: dict[int, bytes] = {}
+
+
+def _zero_bytes(size: int) -> bytes:
+    """``size`` zero bytes (kept: the covariance part of every message without the GP)."""
+    z = _ZERO_BYTES.get(size)
+    if z is None:
+        z = _ZERO_BYTES[size] = bytes(size)
+    return z
+
+
+_ZERO_COVS: dict[int, np.ndarray] = {}
+
+
+def _zero_cov(n: int) -> np.ndarray:
+    """A read-only (n, 2, 2) array of +0.0 (kept: decoded covariances without the GP)."""
+    z = _ZERO_COVS.get(n)
+    if z is None:
+        z = _ZERO_COVS[n] = np.zeros((n, 2, 2))
+        z.setflags(write=False)
+    return z
 
 
 def _wire_cov_ok(u: np.ndarray) -> bool:

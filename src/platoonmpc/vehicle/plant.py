@@ -16,16 +16,18 @@ rad, m/s, m/s, rad/s) and the input ``u = [D, delta]`` (normalised drive/brake i
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 from typing import Protocol, runtime_checkable
 
 import casadi as ca
 import numpy as np
 
-from ..codegen import Buffered
+from ..codegen import Buffered, compiled
 from .nominal import NU, NX, dynamics_expr, rk4_expr
 from .params import PAPER_CAR, VehicleParams
 from .disturbance import Disturbance, DisturbanceConfig, as_disturbance_config
-from .plant_model import CALM, DISTURBANCE_NAMES, INTERNAL_NAMES, NW, NZ, plant_integrator
+from .plant_model import (CALM, DISTURBANCE_NAMES, INTERNAL_NAMES, NE, NW, NZ, plant_integrator,
+                          plant_rhs)
 from .plant_params import PlantNoise, PlantParams
 
 DT_MAX = 1.0  # s: longest step() accepted
@@ -66,6 +68,38 @@ def check_dt(dt) -> float:
     if not (0.0 < dt <= DT_MAX):
         raise ValueError(f"dt must be in (0, {DT_MAX}] s, got {dt}")
     return dt
+
+
+@lru_cache(maxsize=64)
+def period_integrator(p: PlantParams, n_sub: int) -> ca.Function:
+    """:func:`~.plant_model.plant_integrator` ``(z, u, w, e, h) -> z⁺`` with the chain of
+    ``n_sub`` RK4 steps compiled as one loop in C.
+
+    The RK4 step is the expression of :func:`~.plant_model.rk4_step` (the same operations,
+    so the same code and the same numbers), here left symbolic so that the code
+    generator emits its ``mapaccum`` as a C loop around it: the chain compiled as an MX
+    graph of calls to the separately compiled step costs ≈ 10 µs of call overhead per
+    0.1 s period (40 steps). Without a C compiler, :func:`plant_integrator` itself.
+    """
+    z, u, w, e, h = (ca.SX.sym(name, size) for name, size in
+                     (("z", NZ), ("u", 2), ("w", NW), ("e", NE), ("h", 1)))
+    k1 = plant_rhs(p, z, u, w, e)
+    k2 = plant_rhs(p, z + h / 2 * k1, u, w, e)
+    k3 = plant_rhs(p, z + h / 2 * k2, u, w, e)
+    k4 = plant_rhs(p, z + h * k3, u, w, e)
+    step = ca.Function("plant_rk4", [z, u, w, e, h], [z + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)],
+                       ["z", "u", "w", "e", "h"], ["z_next"])
+    if n_sub == 1:
+        fn = step
+    else:
+        chain = step.mapaccum("plant_chain", n_sub)
+        Z, U, W, E, H = (ca.MX.sym(name, size) for name, size in
+                         (("z", NZ), ("u", 2), ("w", NW), ("e", NE), ("h", 1)))
+        zs = chain(Z, ca.repmat(U, 1, n_sub), ca.repmat(W, 1, n_sub), ca.repmat(E, 1, n_sub),
+                   ca.repmat(H, 1, n_sub))
+        fn = ca.Function(f"plant_period{n_sub}", [Z, U, W, E, H], [zs[:, -1]])
+    out = compiled(fn)
+    return plant_integrator(p, n_sub) if out is fn else out
 
 
 def sub_steps(dt: float, max_step: float) -> int:
@@ -152,7 +186,9 @@ class DualTrackPlant:
 
     def step(self, u, dt: float = 0.1) -> np.ndarray:
         """Hold the command ``u = [D, delta]`` for ``dt`` [s]; return the true 6-state."""
-        u = check_vector("u", u, NU)
+        if not (type(u) is np.ndarray and u.dtype == np.float64 and u.shape == (NU,)
+                and math.isfinite(u[0]) and math.isfinite(u[1])):  # else: check, or say why
+            u = check_vector("u", u, NU)
         dt = check_dt(dt)
         n = sub_steps(dt, self.max_step)
         if self._w_std.any():
@@ -161,7 +197,7 @@ class DualTrackPlant:
         self._e = self._env.sample(self._z, dt)
         fn = self._period.get(n)
         if fn is None:  # through NumPy buffers: the DM conversion cost 35 of 83 µs a step
-            fn = self._period[n] = Buffered(plant_integrator(self.params, n))
+            fn = self._period[n] = Buffered(period_integrator(self.params, n))
         self._z = fn(self._z, u, self._w, self._e, dt / n)[0].copy()
         return self._z[:NX].copy()
 
