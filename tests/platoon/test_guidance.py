@@ -75,3 +75,43 @@ def test_a_spoofed_message_cannot_loosen_the_rear_end_row():
     s, _ = front_bound(Regime.OPERATIONAL, spoofed, track, 1.645)
     np.testing.assert_allclose(s, track[0])
     assert s.max() == pytest.approx(52.0)
+
+
+# ------------------------------------------------------------- closing-rate shaping
+TS = 0.1
+
+
+def _target(n=21, s0=100.0, v=20.0):
+    return s0 + v * TS * np.arange(n)
+
+
+@pytest.mark.parametrize("regime", [Regime.DEGRADED, Regime.ACC])
+def test_a_car_behind_closes_at_the_set_rate_then_follows_the_target(regime):
+    from platoonmpc.platoon.guidance import shaped_reference
+    target, s_own, rate = _target(), 97.0, 1.0            # 3 m behind its target
+    ref = shaped_reference(target, s_own, regime, TS, rate)
+    assert ref[0] == pytest.approx(s_own)                 # no error at the fixed node
+    # 3 m at 1 m/s takes 3 s, longer than this 2 s horizon: the target's speed + 1 m/s
+    np.testing.assert_allclose(np.diff(ref) - np.diff(target), np.full(20, rate * TS))
+    assert target[-1] - ref[-1] == pytest.approx(3.0 - rate * TS * 20)
+    ref_fast = shaped_reference(target, 99.5, regime, TS, rate)   # 0.5 m: 5 steps
+    np.testing.assert_allclose(ref_fast[5:], target[5:])
+    np.testing.assert_allclose(ref_fast[:6], target[:6] - np.maximum(0.5 - 0.1 * np.arange(6), 0))
+
+
+def test_a_car_too_close_or_in_operation_keeps_the_target():
+    from platoonmpc.platoon.guidance import shaped_reference
+    target = _target()
+    for args in ((103.0, Regime.ACC, 1.0),              # 3 m too close: open it at once
+                 (97.0, Regime.OPERATIONAL, 1.0),        # eq. (2) as the paper has it
+                 (97.0, Regime.ACC, 0.0)):               # rate 0: shaping off
+        s_own, regime, rate = args
+        assert shaped_reference(target, s_own, regime, TS, rate) is target
+
+
+def test_close_rate_is_validated_with_its_field_name():
+    from platoonmpc.config import build
+    from platoonmpc.errors import ConfigError
+    from platoonmpc.supervisor.regime import SupervisorConfig
+    with pytest.raises(ConfigError, match="close_rate_mps"):
+        build(SupervisorConfig, {"close_rate_mps": -1.0})

@@ -29,3 +29,32 @@ def test_gp_on_follower_on_a_noisy_radar_does_not_weave_out_of_its_lane():
     assert m["lane_violations"] == 0
     assert m["qp_failures"] == 0
     assert m["contouring_max_m"] < 0.5
+
+
+# 5 cars, V2V lost from 6 s, 0.33 s latency, radar noise 4.6x, the leader braking
+# 22 -> 10 m/s at 8 s: the followers in degraded, then ACC, on a noisy radar only
+_ACC_CASE = {"cars": 5, "seed": 1511226871, "loss": 0.15247068799017882, "burst_s": 0.0,
+             "latency_s": 0.32886033826446487, "outage_start_s": 6.0, "mass_spread": 0.2,
+             "tyre_spread": 0.15, "radar_noise": 4.601394021060307}
+
+
+def test_radar_only_followers_do_not_rush_to_close_a_gap_gp_off():
+    """The campaign's collision: car 4, at full throttle to close a 2 m gap error on its
+    noisy radar track (at 24 m/s, faster than every car ahead), met car 3 braking at
+    8.8 m/s² and touched it at 2.5 m/s (min CoG gap 4.6 m). Without V2V a car behind its
+    target now closes the gap at no more than 1 m/s relative to it
+    (platoon/guidance.py ``shaped_reference``)."""
+    m = _run({**_ACC_CASE, "gp": False})
+    assert m["collisions"] == 0
+    assert m["lane_violations"] == 0
+    assert m["qp_failures"] == 0
+    assert m["min_gap_cog_m"] > 7.0
+
+
+def test_radar_only_followers_do_not_rush_to_close_a_gap_gp_on():
+    """The same run with the GP: 17 lane-violation steps and a min CoG gap of 7.3 m."""
+    m = _run({**_ACC_CASE, "gp": True})
+    assert m["collisions"] == 0
+    assert m["lane_violations"] == 0
+    assert m["qp_failures"] == 0
+    assert m["min_gap_cog_m"] > 7.0

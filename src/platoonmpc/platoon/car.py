@@ -18,7 +18,8 @@ its own radar. One step:
    (:mod:`platoonmpc.supervisor`); move the gap reference toward its policy;
 5. the progress reference (the leader's virtual point previewed over the horizon,
    :meth:`~platoonmpc.sim.scenario.SpeedProfile.preview`; a follower's eq. (2) or its
-   regime's, :mod:`.guidance`) and the rear-end row's front-car data (III-B.3);
+   regime's, closing a gap without V2V at a bounded speed, :mod:`.guidance`) and the
+   rear-end row's front-car data (III-B.3);
 6. one controller step; broadcast the plan's position means and covariances and the regime.
 
 The same object runs in the in-process simulator (:mod:`platoonmpc.sim.simulator`), in a
@@ -45,7 +46,7 @@ from ..mpc.horizon import Context, StepResult, run_phases
 from ..supervisor.links import LinkMonitor
 from ..supervisor.regime import GapReference, Supervisor, SupervisorConfig
 from ..vehicle.params import VehicleParams
-from .guidance import follower_reference, formation_offset, front_bound
+from .guidance import follower_reference, formation_offset, front_bound, shaped_reference
 from .neighbour import NeighbourPrediction
 from .shared import SHARED
 
@@ -183,6 +184,7 @@ class Car:
         self.messages_received = self.messages_rejected = self.broadcasts_skipped = 0
         self._offset = self._speed = 0.0  # broadcast: formation offset [m], own speed [m/s]
         self.checker = PlausibilityChecker(plausibility)
+        self._close_rate = supervisor.close_rate_mps
         self.links = LinkMonitor(sorted(self._needed), self.Ts, window_s=supervisor.window_s,
                                  fair_missed=supervisor.fair_missed,
                                  poor_missed=supervisor.poor_missed,
@@ -285,6 +287,8 @@ class Car:
                                        self.predecessor, g, self.d0, track)
             if s_ref is None:  # nothing known ahead: hold the own speed
                 s_ref = s_own + max(v_own, 0.0) * self._horizon
+            else:
+                s_ref = shaped_reference(s_ref, s_own, regime, self.Ts, self._close_rate)
             v_ref = float((s_ref[1] - s_ref[0]) / self.Ts)
             front = front_bound(regime, heard.get(self.predecessor), track, self.beta)
             self._offset = formation_offset(heard, self.predecessor, gap, self.d0)

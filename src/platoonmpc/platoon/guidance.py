@@ -12,6 +12,10 @@ One controller core for every regime: what changes is the reference of the cost'
   regime, so the last plan may be stale: beyond the paper).
 * **ACC** — the radar/Kalman-filter prediction of the predecessor minus g.
 
+In degraded and ACC a car behind that target closes the gap at no more than a set speed
+relative to it (:func:`shaped_reference`, beyond the paper); a car too close opens it at
+once.
+
 The rear-end row takes, node by node, whichever of the V2V reconstruction and the radar
 track gives the *lower* bound ``s − β σ`` (beyond the paper: a stale, lost or
 implausible V2V message can never loosen the constraint below what the radar sees); in
@@ -25,7 +29,7 @@ import numpy as np
 from ..comm.message import Regime
 from .graph import progress_reference
 
-__all__ = ["follower_reference", "front_bound", "formation_offset"]
+__all__ = ["follower_reference", "front_bound", "formation_offset", "shaped_reference"]
 
 
 def follower_reference(car_id: int, regime: Regime, weights: np.ndarray, listens, heard: dict,
@@ -87,3 +91,26 @@ def front_bound(regime: Regime, pred, track, beta: float):
     s_t, sig_t = track
     use_track = s_t - beta * sig_t < pred.s - beta * pred.sigma_s
     return np.where(use_track, s_t, pred.s), np.where(use_track, sig_t, pred.sigma_s)
+
+
+def shaped_reference(ref: np.ndarray, s_own: float, regime: Regime, Ts: float,
+                     close_rate_mps: float) -> np.ndarray:
+    """Degraded and ACC: a car behind its target closes the gap at no more than
+    ``close_rate_mps`` relative to it (beyond the paper).
+
+    ``ref_k − max(e_0 − r k T_s, 0)``, ``e_0 = ref_0 − s_own`` > 0 the position error now
+    and r the closing rate: the reference starts at the car and reaches the target ``ref``
+    after ``e_0 / r``, with the target's speed plus r until then. A car too close (e_0 ≤ 0)
+    keeps ``ref``, so it opens the gap at once. Without V2V the gap is seen through a
+    noisy radar and a filter, and ``q_S (s − s_ref)²`` on the raw error turns a 2 m error
+    into full throttle: the reliability campaign's collision was such a follower, at full
+    throttle to close 2 m, meeting a predecessor that braked hard. Operational regime:
+    ``ref`` unchanged (eq. 2).
+    """
+    if regime == Regime.OPERATIONAL or close_rate_mps <= 0:
+        return ref
+    e0 = float(ref[0]) - float(s_own)
+    if e0 <= 0:
+        return ref
+    k = np.arange(ref.shape[0])
+    return ref - np.maximum(e0 - close_rate_mps * Ts * k, 0.0)

@@ -70,6 +70,10 @@ class SupervisorConfig(Frozen):
     gap_accel_max_mps2: Pos = Field(
         1.0, description="largest change of that rate [m/s²] (comfort: the follower's "
         "extra deceleration while the gap opens)")
+    close_rate_mps: Annotated[float, Field(ge=0, le=50)] = Field(
+        1.0, description="degraded and ACC: the largest speed [m/s] relative to the "
+        "target at which the progress reference closes a gap larger than the policy's "
+        "(0: at once, as in operation)")
 
     def initial_regime(self) -> Regime:
         return _BY_NAME[self.initial]
