@@ -22,6 +22,7 @@ import numpy as np
 
 from ..comm.message import Regime, V2VMessage, node_numbers
 from ..mpc.uncertainty import progress_std
+from ..road import _native
 from ..road.centerline import Centerline
 
 _FUTURE_TOL_S = 1e-9   # clock rounding allowed between t_send and t_now [s]
@@ -164,11 +165,15 @@ def reconstruct(msg: V2VMessage, reference: Centerline, t_now: float, Ts: float,
                                       float(tail_speed_std_mps))
     nodes = node_numbers(m)
     # np.interp holds the last value beyond the span; the tail terms vanish inside it.
-    v_last = max((s[-1] - s[-2]) / msg.dt, 0.0)
-    s_out = np.interp(u, nodes, s) + v_last * beyond
-    var_out = np.interp(u, nodes, var) + tail_var
-    e_c = np.interp(u, nodes, fr.e_c)
-    sigma_s = np.sqrt(var_out)
+    got = _native.resample(u, beyond, tail_var, nodes, s, var, fr.e_c, msg.dt)
+    if got is not None:  # one native call, the operations below
+        s_out, sigma_s, e_c = got
+    else:
+        v_last = max((s[-1] - s[-2]) / msg.dt, 0.0)
+        s_out = np.interp(u, nodes, s) + v_last * beyond
+        var_out = np.interp(u, nodes, var) + tail_var
+        e_c = np.interp(u, nodes, fr.e_c)
+        sigma_s = np.sqrt(var_out)
     for a in (s_out, sigma_s, e_c):  # a prediction is shared (platoon.shared): immutable
         a.setflags(write=False)
     return NeighbourPrediction(msg.sender, msg.seq, msg.regime, msg.length_m, msg.width_m,

@@ -30,6 +30,7 @@ from numpy.typing import ArrayLike
 from scipy.spatial import cKDTree
 
 from ..codegen import compiled
+from . import _native
 from .arclength import fit_arclength
 
 Width = Union[float, Callable[[np.ndarray], np.ndarray]]
@@ -259,7 +260,31 @@ class Centerline:
         return np.column_stack([f.s, f.xy, f.heading, f.kappa, f.p_left, f.p_right,
                                 f.tangent, f.normal])
 
+    def _kernels(self, n: int):
+        """This road's native kernels for ``n`` points in this thread
+        (:mod:`platoonmpc.road._native`), or None (a size not registered with
+        :func:`register_frame_size`, a corridor width that is a function, no compiler)."""
+        bufs = self._frame_bufs
+        try:
+            return bufs.kernels[n]
+        except AttributeError:
+            bufs.kernels = {}
+        except KeyError:
+            pass
+        k = None
+        if n in _FRAME_FNS and not callable(self._wl) and not callable(self._wr):
+            lib = _native.load(n, _frame_point().map(n))
+            if lib is not None:
+                k = _native.RoadKernels(lib, self._fit, n, self._wl, self._wr)
+        bufs.kernels[n] = k
+        return k
+
     def _frame_compiled(self, s: np.ndarray) -> np.ndarray:
+        kern = self._kernels(s.size)
+        if kern is not None:  # one native call; None: a NaN, which the path below handles
+            out = kern.frame_table(s)
+            if out is not None:
+                return out
         fit, n = self._fit, s.size
         try:
             fn = self._frame_bufs.fns[n]
@@ -413,6 +438,15 @@ class Centerline:
         pts = np.asarray(xy, dtype=float).reshape(-1, 2)
         s = np.array(s_guess, dtype=float).reshape(-1)
         fit = self._fit
+        kern = self._kernels(s.size) if s.size == pts.shape[0] else None
+        if kern is not None:  # the iterations below in one native call (same numbers)
+            got = kern.project_near(pts, s, max_iter, tol, max_step)
+            if got is not None:  # else a point did not converge: the path below decides
+                s, e_c, e_l, table = got
+                if fit.closed:
+                    s = s % fit.length
+                    s[s >= fit.length] = 0.0
+                return Frenet(s, e_c, e_l), _as_frame(table)
         for _ in range(max_iter):
             fr = self._frame_table(s)  # columns [s, x, y, Φ, κ, p_L, p_R, t, n]
             d = pts - fr[:, 1:3]
@@ -558,9 +592,14 @@ _FRAME_LOCK = threading.Lock()
 
 
 def _frame_function(n: int) -> ca.Function:
-    """The compiled frame of ``n`` points (road-independent: the spline coefficients of
-    each point's interval are an input). Per point, inputs are the 36 coefficients (a row
-    of the interval table) and ``[u, s, Φ offset, w_L, w_R]``; the output row is
+    """The compiled frame of ``n`` points (:func:`_frame_point` mapped)."""
+    return compiled(_frame_point().map(n))
+
+
+def _frame_point() -> ca.Function:
+    """The frame of one point (road-independent: the spline coefficients of the point's
+    interval are an input). Inputs are the 36 coefficients (a row of the interval table)
+    and ``[u, s, Φ offset, w_L, w_R]``; the output row is
     ``[s, x, y, Φ, κ, p_L (2), p_R (2), t (2), n (2)]``, the operations of the NumPy path
     (Horner's scheme, then the frame)."""
     k, e = ca.SX.sym("k", 36), ca.SX.sym("e", 5)
@@ -572,7 +611,7 @@ def _frame_function(n: int) -> ca.Function:
     kappa = (dx * ddy - dy * ddx) / (sp * sp * sp)
     row = ca.vertcat(e[1], x, y, phi + e[2], kappa, x - e[3] * ty, y + e[3] * tx,
                      x + e[4] * ty, y - e[4] * tx, tx, ty, -ty, tx)
-    return compiled(ca.Function("road_frame", [k, e], [row]).map(n))
+    return ca.Function("road_frame", [k, e], [row])
 
 
 def register_frame_size(n: int) -> None:

@@ -1,0 +1,378 @@
+"""Native kernels of the road's per-step calls: the frame table, the warm projection, the
+re-sampling of a received plan.
+
+A controller step evaluates the path frame along its plan, and a receiver projects every
+neighbour's plan onto its reference (:meth:`~platoonmpc.road.centerline.Centerline.
+project_near`) and re-samples it on its own horizon
+(:func:`~platoonmpc.platoon.neighbour.reconstruct`): a few dozen NumPy calls on arrays of
+N + 1 entries each, whose per-call cost, not arithmetic, dominated (≈ 45 µs a
+reconstruction in the closed loop). Here each is one C call, compiled at first use by
+:func:`platoonmpc.codegen.compiled_c` (cached; no compiler: :func:`load` returns None and
+the callers keep their NumPy paths).
+
+**The same numbers.** The C source holds two parts:
+
+1. the frame of ``n`` points exactly as :func:`~platoonmpc.road.centerline._frame_function`
+   has it compiled (the CasADi code of the same function, compiled with the same flags),
+   called through a pointer so that it is never inlined into part 2;
+2. the operations of the NumPy paths (reduction of s, knot interval, local coordinate,
+   Newton iterations, ``np.interp``), in the same order, with floating-point contraction
+   off (``fp-contract=off``: no fused multiply-adds, which NumPy does not use either), so
+   every result is rounded as NumPy rounds it.
+
+Anything the NumPy path would treat specially (a NaN, a point that does not converge)
+makes a kernel return nonzero, and the caller then runs its NumPy path, which decides.
+The tests compare both paths bit for bit.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import tempfile
+import threading
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from ..codegen import compiled_c
+
+_KERNELS = r"""
+#pragma GCC optimize("fp-contract=off")
+#include <math.h>
+#include <stdint.h>
+#include <string.h>
+
+typedef int (*frame_fn)(const double **, double **, long long *, double *, int);
+static frame_fn volatile FRAME = FRAME_SYMBOL;  /* through a pointer: never inlined here */
+
+typedef struct {
+    int64_t n, m, closed;   /* points, knot intervals, closed path */
+    double length, inv_length, h, inv_h, m1, turn, wl, wr;
+    const double *rows;     /* (m, 36): one row of spline coefficients per interval */
+    double *coeffs;         /* (n, 36) work */
+    double *extra;          /* (n, 5) work: u, s, heading offset, w_L, w_R */
+    double *s, *s_new, *step, *kappa;  /* (n) work */
+} road_t;
+
+/* frame table (n, 13) at s: Centerline._frame_compiled's operations; 1 on a NaN */
+int64_t pmpc_frame_table(road_t *r, const double *s, double *out) {
+    int64_t n = r->n;
+    for (int64_t i = 0; i < n; ++i) {
+        double si = s[i], red, e1, e2;
+        if (isnan(si)) return 1;
+        if (r->closed) {
+            double lap = floor(si * r->inv_length);
+            red = si - lap * r->length;
+            e1 = red + lap * r->length;
+            e2 = lap * r->turn;
+        } else {
+            red = si > 0.0 ? si : 0.0;  /* np.maximum, np.minimum: the second on a tie */
+            red = red < r->length ? red : r->length;
+            e1 = red;
+            e2 = 0.0;
+        }
+        double v = red * r->inv_h;
+        v = r->m1 < v ? r->m1 : v;
+        int64_t j = (int64_t)v;
+        memcpy(r->coeffs + 36 * i, r->rows + 36 * j, 36 * sizeof(double));
+        double *e = r->extra + 5 * i;
+        e[0] = red - (double)j * r->h;
+        e[1] = e1;
+        e[2] = e2;
+        e[3] = r->wl;
+        e[4] = r->wr;
+    }
+    const double *arg[16] = {r->coeffs, r->extra};
+    double *res[16] = {out};
+    long long iw[16];
+    double w[16];
+    return FRAME(arg, res, iw, w, 0) ? 1 : 0;
+}
+
+/* Centerline.project_near's Newton iterations from s_guess; 0 = every point converged
+   (s_out, e_c, e_l and the last frame table written), 1 = not (or a NaN) */
+int64_t pmpc_project_near(road_t *r, const double *pts, const double *s_guess,
+                          int64_t max_iter, double tol, double max_step,
+                          double *s_out, double *e_c, double *e_l, double *tab) {
+    int64_t n = r->n;
+    double *s = r->s, *s_new = r->s_new, *step = r->step, *kappa = r->kappa;
+    memcpy(s, s_guess, n * sizeof(double));
+    if (max_iter < 1) return 1;
+    for (int64_t it = 0; it < max_iter; ++it) {
+        if (pmpc_frame_table(r, s, tab)) return 1;
+        double big = 0.0;
+        for (int64_t i = 0; i < n; ++i) {
+            const double *f = tab + 13 * i;
+            double dx = pts[2 * i] - f[1], dy = pts[2 * i + 1] - f[2], kap = f[4];
+            double el = f[9] * dx + f[10] * dy;
+            double ec = f[11] * dx + f[12] * dy;
+            double den = 1.0 - kap * ec;
+            den = den < 0.2 ? 0.2 : den;
+            double st = el / den;
+            if (isnan(st)) return 1;
+            e_l[i] = el;
+            e_c[i] = ec;
+            kappa[i] = kap;
+            step[i] = st;
+            double a = fabs(st);
+            big = a > big ? a : big;
+        }
+        if (big > max_step)  /* np.clip: a value at a bound stays itself (a signed zero) */
+            for (int64_t i = 0; i < n; ++i) {
+                double st = step[i] < -max_step ? -max_step : step[i];
+                step[i] = st > max_step ? max_step : st;
+            }
+        double lo = INFINITY, hi = -INFINITY;
+        for (int64_t i = 0; i < n; ++i) {
+            s_new[i] = s[i] + step[i];
+            lo = s_new[i] < lo ? s_new[i] : lo;
+            hi = s_new[i] > hi ? s_new[i] : hi;
+        }
+        if (!r->closed && (lo < 0.0 || hi > r->length))
+            for (int64_t i = 0; i < n; ++i) {
+                double v = s_new[i] < 0.0 ? 0.0 : s_new[i];
+                s_new[i] = v > r->length ? r->length : v;
+            }
+        if (big < tol || it == max_iter - 1) break;
+        memcpy(s, s_new, n * sizeof(double));
+    }
+    for (int64_t i = 0; i < n; ++i) {
+        double moved = s_new[i] - s[i];
+        if (!(fabs(moved) < tol)) return 1;
+        double ec = e_c[i], el = e_l[i], kap = kappa[i];
+        e_c[i] = ec - kap * el * moved;
+        e_l[i] = el + (kap * ec - 1.0) * moved;
+        s_out[i] = s_new[i];
+    }
+    return 0;
+}
+
+"""
+
+_RESAMPLE = r"""
+#pragma GCC optimize("fp-contract=off")
+#include <math.h>
+#include <stdint.h>
+
+/* np.interp(x, xp, fp) at one x (xp increasing, len >= 2), NumPy's operations */
+static double interp(double x, const double *xp, const double *fp, int64_t len) {
+    if (isnan(x)) return x;
+    if (x > xp[len - 1]) return fp[len - 1];
+    if (x < xp[0]) return fp[0];
+    int64_t lo = 0, hi = len;
+    while (lo < hi) {
+        int64_t mid = lo + ((hi - lo) >> 1);
+        if (x >= xp[mid]) lo = mid + 1;
+        else hi = mid;
+    }
+    int64_t j = lo - 1;
+    if (j == len - 1 || xp[j] == x) return fp[j];
+    double slope = (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j]);
+    double v = slope * (x - xp[j]) + fp[j];
+    if (isnan(v)) {
+        v = slope * (x - xp[j + 1]) + fp[j + 1];
+        if (isnan(v) && fp[j] == fp[j + 1]) v = fp[j];
+    }
+    return v;
+}
+
+typedef struct {
+    int64_t n, m;           /* receiver nodes, message nodes */
+    double dt;              /* message node spacing [s] */
+    const double *u, *beyond, *tail_var;  /* (n) */
+    const double *xp, *s, *var, *ec;      /* (m) */
+    double *out;            /* (3, n): s, sigma_s, e_c */
+} resample_t;
+
+/* neighbour.reconstruct's re-sampling of s, var, e_c (at the message's nodes xp) at the
+   receiver's u; v_last from the last two nodes */
+void pmpc_resample(const resample_t *q) {
+    int64_t n = q->n, m = q->m;
+    const double *s = q->s;
+    double v_last = (s[m - 1] - s[m - 2]) / q->dt;
+    v_last = 0.0 > v_last ? 0.0 : v_last;
+    for (int64_t i = 0; i < n; ++i) {
+        q->out[i] = interp(q->u[i], q->xp, s, m) + v_last * q->beyond[i];
+        q->out[n + i] = sqrt(interp(q->u[i], q->xp, q->var, m) + q->tail_var[i]);
+        q->out[2 * n + i] = interp(q->u[i], q->xp, q->ec, m);
+    }
+}
+"""
+
+_P = ctypes.c_void_p
+
+
+class _Road(ctypes.Structure):
+    _fields_ = [("n", ctypes.c_int64), ("m", ctypes.c_int64), ("closed", ctypes.c_int64),
+                ("length", ctypes.c_double), ("inv_length", ctypes.c_double),
+                ("h", ctypes.c_double), ("inv_h", ctypes.c_double), ("m1", ctypes.c_double),
+                ("turn", ctypes.c_double), ("wl", ctypes.c_double), ("wr", ctypes.c_double),
+                ("rows", _P), ("coeffs", _P), ("extra", _P), ("s", _P), ("s_new", _P),
+                ("step", _P), ("kappa", _P)]
+
+
+_LIBS: dict = {}  # n -> library or None (once tried)
+_LOCK = threading.Lock()
+
+
+def _frame_source(fn: ca.Function) -> str:
+    """The CasADi C code of ``fn`` (the frame of n points), as :func:`~platoonmpc.codegen.
+    compiled` generates it."""
+    with tempfile.TemporaryDirectory() as tmp:
+        cname = f"{fn.name()}.c"
+        gen = ca.CodeGenerator(cname, {"with_header": False})
+        gen.add(fn)
+        cwd = os.getcwd()
+        try:
+            os.chdir(tmp)
+            gen.generate()
+        finally:
+            os.chdir(cwd)
+        return Path(tmp, cname).read_text()
+
+
+def load(n: int, frame_fn: ca.Function):
+    """The kernels for frames of ``n`` points (``frame_fn``: the uncompiled CasADi frame
+    of :func:`~platoonmpc.road.centerline._frame_function`), or None without a compiler."""
+    with _LOCK:
+        if n not in _LIBS:
+            if os.environ.get("PLATOONMPC_NO_CODEGEN") == "1":
+                _LIBS[n] = None
+            else:
+                src = _frame_source(frame_fn) + _KERNELS.replace("FRAME_SYMBOL", frame_fn.name())
+                lib = compiled_c(f"pmpc_road_kernels{n}", src)
+                if lib is not None:
+                    lib.pmpc_frame_table.argtypes = [_P, _P, _P]
+                    lib.pmpc_frame_table.restype = ctypes.c_int64
+                    lib.pmpc_project_near.argtypes = [_P, _P, _P, ctypes.c_int64,
+                                                      ctypes.c_double, ctypes.c_double,
+                                                      _P, _P, _P, _P]
+                    lib.pmpc_project_near.restype = ctypes.c_int64
+                _LIBS[n] = lib
+        return _LIBS[n]
+
+
+class RoadKernels:
+    """The kernels' state for one road (its spline table, constant corridor widths) and
+    ``n`` points, with its own work buffers (one per road object and thread, as the
+    compiled frame's buffers are).
+
+    Parameters
+    ----------
+    lib : ctypes library from :func:`load`
+    fit : ArcSpline
+        The road's arc-length spline.
+    n : int
+        Points per call.
+    wl, wr : float
+        Constant corridor widths [m].
+    """
+
+    def __init__(self, lib, fit, n: int, wl: float, wr: float):
+        self.lib, self.n = lib, n
+        self._rows = fit.rows_table  # kept alive: the struct points into it
+        self._work = [np.zeros((n, 36)), np.zeros((n, 5))] + [np.zeros(n) for _ in range(4)]
+        r = self._r = _Road()
+        r.n, r.m, r.closed = n, fit.m, int(fit.closed)
+        r.length, r.inv_length, r.h, r.inv_h = fit.length, 1.0 / fit.length, fit.h, 1.0 / fit.h
+        r.m1, r.turn, r.wl, r.wr = float(fit.m - 1), fit.turn, float(wl), float(wr)
+        r.rows = self._rows.ctypes.data
+        for name, arr in zip(("coeffs", "extra", "s", "s_new", "step", "kappa"), self._work):
+            setattr(r, name, arr.ctypes.data)
+        self._ref = ctypes.byref(r)
+        self._tab = np.empty((n, 13))
+        self._out = np.empty((3, n))
+        self._pts = np.empty((n, 2))
+        self._guess = np.empty(n)
+        self._ptrs = tuple(a.ctypes.data for a in (self._tab, self._out[0], self._out[1],
+                                                     self._out[2], self._pts, self._guess))
+
+    def frame_table(self, s: np.ndarray) -> np.ndarray | None:
+        """The frame table (n, 13) at ``s`` (n floats, contiguous), a new array; None on
+        a NaN."""
+        self._guess[:] = s
+        if self.lib.pmpc_frame_table(self._ref, self._ptrs[5], self._ptrs[0]):
+            return None
+        return self._tab.copy()
+
+    def project_near(self, xy: np.ndarray, s_guess: np.ndarray, max_iter: int, tol: float,
+                     max_step: float):
+        """``(s, e_c, e_l, frame table)`` of the warm projection (new arrays; ``s`` not
+        yet wrapped on a closed path), or None when a point did not converge."""
+        self._pts[...] = xy
+        self._guess[:] = s_guess
+        p = self._ptrs
+        if self.lib.pmpc_project_near(self._ref, p[4], p[5], max_iter, tol, max_step,
+                                      p[1], p[2], p[3], p[0]):
+            return None
+        out = self._out.copy()
+        return out[0], out[1], out[2], self._tab.copy()
+
+
+_RESAMPLER: list = []  # [library or None] once tried
+
+
+class _Resample(ctypes.Structure):
+    _fields_ = [("n", ctypes.c_int64), ("m", ctypes.c_int64), ("dt", ctypes.c_double)] + \
+        [(name, _P) for name in ("u", "beyond", "tail_var", "xp", "s", "var", "ec", "out")]
+
+
+class _ResampleWork:
+    """Persistent buffers of :func:`resample` for n receiver and m message nodes."""
+
+    def __init__(self, n: int, m: int):
+        self.q = q = _Resample()
+        q.n, q.m = n, m
+        self.arrays = {name: np.zeros(size) for name, size in
+                       (("u", n), ("beyond", n), ("tail_var", n), ("xp", m), ("s", m),
+                        ("var", m), ("ec", m), ("out", 3 * n))}
+        for name, arr in self.arrays.items():
+            setattr(q, name, arr.ctypes.data)
+        self.u, self.beyond, self.tail_var, self.xp, self.s, self.var, self.ec, self.out = \
+            self.arrays.values()
+        self.ref = ctypes.byref(q)
+        self.last = (None, None, None, None)  # the node arrays copied in last
+
+
+_WORK = threading.local()  # per thread: {(n, m): _ResampleWork}
+
+
+def _resampler():
+    with _LOCK:
+        if not _RESAMPLER:
+            lib = None if os.environ.get("PLATOONMPC_NO_CODEGEN") == "1" else \
+                compiled_c("pmpc_resample", _RESAMPLE)
+            if lib is not None:
+                lib.pmpc_resample.argtypes = [_P]
+                lib.pmpc_resample.restype = None
+            _RESAMPLER.append(lib)
+        return _RESAMPLER[0]
+
+
+def resample(u, beyond, tail_var, nodes, s, var, e_c, dt: float):
+    """``(s_out, sigma_s, e_c_out)`` of :func:`~platoonmpc.platoon.neighbour.reconstruct`'s
+    re-sampling, new arrays (``u``, ``beyond``, ``tail_var``: at the receiver's nodes;
+    ``s``, ``var``, ``e_c``: at the message's ``nodes``, 2 or more); None without a
+    compiler."""
+    lib = _RESAMPLER[0] if _RESAMPLER else _resampler()
+    if lib is None:
+        return None
+    n, m = u.size, nodes.size
+    try:
+        w = _WORK.by_size[(n, m)]
+    except AttributeError:
+        _WORK.by_size = {}
+        w = _WORK.by_size[(n, m)] = _ResampleWork(n, m)
+    except KeyError:
+        w = _WORK.by_size[(n, m)] = _ResampleWork(n, m)
+    if w.last[0] is not u or w.last[1] is not beyond or w.last[2] is not tail_var \
+            or w.last[3] is not nodes:  # the memoised node arrays of the last call, mostly
+        w.u[:], w.beyond[:], w.tail_var[:], w.xp[:] = u, beyond, tail_var, nodes
+        w.last = (u, beyond, tail_var, nodes)
+    w.s[:], w.var[:], w.ec[:] = s, var, e_c
+    w.q.dt = dt
+    lib.pmpc_resample(w.ref)
+    out = w.out.reshape(3, n).copy()
+    return out[0], out[1], out[2]

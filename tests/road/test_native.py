@@ -1,0 +1,72 @@
+"""The road's native kernels give the NumPy paths' numbers bit for bit (road/_native.py)."""
+
+import numpy as np
+import pytest
+
+from platoonmpc.road import _native
+from platoonmpc.road.centerline import Centerline, register_frame_size
+
+N = 21
+register_frame_size(N)
+_ANG = np.linspace(0, 2 * np.pi, 120, endpoint=False)
+OPEN = Centerline(np.c_[np.linspace(0, 2000, 80), 60 * np.sin(np.linspace(0, 9, 80))],
+                  left_width=1.9, right_width=1.6)
+CLOSED = Centerline(np.c_[300 * np.cos(_ANG), 200 * np.sin(_ANG)], closed=True,
+                    left_width=2.0, right_width=1.5)
+
+
+def numpy_path(c, name, *args):
+    """``c.name(*args)`` with the kernels switched off."""
+    c._kernels = lambda n: None
+    try:
+        return getattr(c, name)(*args)
+    finally:
+        del c._kernels
+
+
+def same(a, b):
+    return all(np.array_equal(x, y, equal_nan=True) and np.array_equal(np.signbit(x), np.signbit(y))
+               for x, y in zip(a, b))
+
+
+@pytest.fixture(autouse=True)
+def need_kernels():
+    if OPEN._kernels(N) is None:
+        pytest.skip("no C compiler: the NumPy paths only")
+
+
+@pytest.mark.parametrize("road", [OPEN, CLOSED], ids=["open", "closed"])
+def test_frame_and_projection_equal_the_numpy_paths(road):
+    rng = np.random.default_rng(3)
+    L = road.length
+    for trial in range(300):
+        s = np.sort(rng.uniform(-40, L + 40, N))  # also beyond an open road's ends
+        if trial % 5 == 0:
+            s[rng.integers(N)] = -0.0
+        assert same(road.frame(s), numpy_path(road, "frame", s))
+        s0 = rng.uniform(0, L - 60) + np.arange(N) * rng.uniform(0, 2.5)
+        fr = numpy_path(road, "frame", s0)
+        pts = fr.xy + fr.normal * rng.normal(0, 1.5, (N, 1))
+        guess = s0 + rng.normal(0, (0.001, 0.05, 1.0, 8.0, 30.0)[trial % 5], N)  # some fail
+        (f_a, g_a), (f_b, g_b) = road.project_near(pts, guess), \
+            numpy_path(road, "project_near", pts, guess)
+        assert same(f_a, f_b) and same(g_a, g_b)
+
+
+def test_resample_equals_np_interp():
+    rng = np.random.default_rng(4)
+    nodes = np.arange(N, dtype=float)
+    for trial in range(300):
+        u = rng.uniform(-1.0, N + 4.0, N)
+        u[:3] = (0.0, N - 1.0, float(rng.integers(N)))   # exactly on nodes, the last one
+        beyond = np.maximum(u - (N - 1), 0.0) * 0.1
+        tail = (0.5 * beyond) ** 2
+        s = np.cumsum(rng.uniform(0, 3, N)) * (1 if trial % 3 else -1)
+        var, e_c = rng.uniform(0, 4, N) * (trial % 2), rng.normal(0, 1, N)
+        if trial % 7 == 0:
+            s[rng.integers(N)] = np.nan
+        got = _native.resample(u, beyond, tail, nodes, s, var, e_c, 0.1)
+        v_last = max((s[-1] - s[-2]) / 0.1, 0.0)
+        want = (np.interp(u, nodes, s) + v_last * beyond,
+                np.sqrt(np.interp(u, nodes, var) + tail), np.interp(u, nodes, e_c))
+        assert same(got, want)
