@@ -57,3 +57,35 @@ def test_disabled_checks_accept_anything_and_config_names_fields():
     assert PlausibilityChecker(PlausibilityConfig(enabled=False)).check(_msg(v=140.0)) is None
     with pytest.raises(ConfigError, match="jump_max_m"):
         build(PlausibilityConfig, {"jump_max_m": 0})
+
+
+def test_physics_and_history_checks_equal_their_numpy_operations():
+    """The native extremes and the float interpolation give NumPy's numbers (the reasons'
+    texts carry them), on random plans of 2 and 21 nodes."""
+    import numpy as np
+
+    from platoonmpc.comm import _native
+    from platoonmpc.comm.message import V2VMessage, node_numbers
+    from platoonmpc.comm.plausibility import _at_node_time
+
+    rng = np.random.default_rng(8)
+    for trial in range(400):
+        n = 2 if trial % 10 == 0 else 21
+        xy = np.cumsum(rng.normal(0, 3.0, (n, 2)) * rng.choice([0.1, 1.0, 30.0]), axis=0)
+        dt = rng.choice([0.05, 0.1, 0.37])
+        vel = (xy[1:] - xy[:-1]) / dt
+        want_v = np.hypot(vel[:, 0], vel[:, 1]).max()
+        got = _native.plan_extremes(np.ascontiguousarray(xy), dt)
+        if got is None:
+            return  # no compiler: the NumPy path is the only one
+        assert got[0] == want_v
+        if n >= 3:
+            dv = vel[1:] - vel[:-1]
+            assert got[1] == (np.hypot(dv[:, 0], dv[:, 1]) / dt).max()
+        u = float(rng.choice([0.0, n - 1.0, float(rng.integers(n)), rng.uniform(0, n - 1)]))
+        nodes = node_numbers(n)
+        assert _at_node_time(u, xy) == (np.interp(u, nodes, xy[:, 0]), np.interp(u, nodes, xy[:, 1]))
+    msg = V2VMessage(1, 0, 0.0, 0.1, 4.0, 1.8, 0, np.c_[np.arange(21.0) * 9.0, np.zeros(21)],
+                     np.zeros((21, 2, 2)))
+    assert PlausibilityChecker(PlausibilityConfig()).check_physics(msg) == \
+        "speed 90.0 m/s beyond 70"

@@ -70,3 +70,18 @@ def test_resample_equals_np_interp():
         want = (np.interp(u, nodes, s) + v_last * beyond,
                 np.sqrt(np.interp(u, nodes, var) + tail), np.interp(u, nodes, e_c))
         assert same(got, want)
+
+
+@pytest.mark.parametrize("road", [OPEN, CLOSED], ids=["open", "closed"])
+def test_point_projection_equals_the_float_path(road):
+    rng = np.random.default_rng(6)
+    L = road.length
+    for trial in range(2000):
+        s0 = rng.uniform(-20, L + 20)
+        fr = numpy_path(road, "frame", np.array([s0]))
+        x, y = fr.xy[0] + fr.normal[0] * rng.normal(0, 3.0)
+        guess = s0 + rng.normal(0, (0.0, 0.01, 1.0, 15.0, 200.0)[trial % 5])
+        got = road.project_point(x, y, guess)
+        want = numpy_path(road, "project_point", x, y, guess)
+        assert np.array_equal(np.array(got), np.array(want))
+        assert np.array_equal(np.signbit(got), np.signbit(want))

@@ -27,7 +27,8 @@ import numpy as np
 from pydantic import Field
 
 from ..config import Frozen
-from .message import V2VMessage, node_numbers
+from . import _native
+from .message import V2VMessage
 
 __all__ = ["PlausibilityConfig", "PlausibilityChecker"]
 
@@ -69,6 +70,14 @@ class PlausibilityChecker:
         if msg.length_m > c.body_max_m or msg.width_m > c.body_max_m:
             return f"body {msg.length_m:g} x {msg.width_m:g} m beyond {c.body_max_m:g} m"
         xy = msg.xy
+        tops = _native.plan_extremes(xy, msg.dt) if xy.flags.c_contiguous else None
+        if tops is not None:  # one native call, the operations below
+            top, top_a = tops
+            if top > c.v_max_mps:
+                return f"speed {top:.1f} m/s beyond {c.v_max_mps:g}"
+            if xy.shape[0] >= 3 and top_a > c.a_max_mps2:
+                return f"acceleration {top_a:.1f} m/s² beyond {c.a_max_mps2:g}"
+            return None
         vel = (xy[1:] - xy[:-1]) / msg.dt             # np.diff, without its overhead
         top = np.hypot(vel[:, 0], vel[:, 1]).max()
         if top > c.v_max_mps:
@@ -88,9 +97,8 @@ class PlausibilityChecker:
         u = (msg.t_send - prev.t_send) / prev.dt
         if u < 0 or u > prev.n_nodes - 1:
             return None  # the last plan does not cover this time: nothing to compare
-        nodes = node_numbers(prev.n_nodes)
-        pred = np.array([np.interp(u, nodes, prev.xy[:, 0]), np.interp(u, nodes, prev.xy[:, 1])])
-        jump = float(np.hypot(*(msg.xy[0] - pred)))
+        px, py = _at_node_time(u, prev.xy)
+        jump = float(np.hypot(float(msg.xy[0, 0]) - px, float(msg.xy[0, 1]) - py))
         if jump > self.cfg.jump_max_m:
             return f"position jump {jump:.1f} m from its last plan"
         return None
@@ -122,3 +130,15 @@ class PlausibilityChecker:
     def reject(self, why: str) -> None:
         """Count a rejection under its reason class (the text before the numbers)."""
         self.rejected[why.split(" ")[0]] += 1
+
+
+def _at_node_time(u: float, xy: np.ndarray) -> tuple[float, float]:
+    """``np.interp(u, node_numbers(n), xy[:, k])`` for k = 0, 1 at one ``u`` in [0, n − 1],
+    in floats (NumPy's operations: the node's value on a node, else slope times the
+    offset plus the value)."""
+    j = min(int(u), xy.shape[0] - 1)
+    x0, y0 = float(xy[j, 0]), float(xy[j, 1])
+    if j == xy.shape[0] - 1 or float(j) == u:
+        return x0, y0
+    d = u - float(j)
+    return (float(xy[j + 1, 0]) - x0) / 1.0 * d + x0, (float(xy[j + 1, 1]) - y0) / 1.0 * d + y0

@@ -149,6 +149,67 @@ int64_t pmpc_project_near(road_t *r, const double *pts, const double *s_guess,
     return 0;
 }
 
+
+/* Centerline._newton_point from s (Python's float operations; min/max as Python's);
+   out = s, e_c, e_l, ok; returns 1 where Python would raise (a NaN index, a division by
+   zero), else 0 */
+int64_t pmpc_project_point(const road_t *r, double x, double y, double s, int64_t max_iter,
+                           double tol, double max_step, double *out) {
+    double px = 0, py = 0, d1x = 0, d1y = 0, d2x = 0, d2y = 0, dx = 0, dy = 0, g = 0;
+    double sp2 = 0, moved = 0;
+    int ok = 0;
+    if (max_iter < 1) return 1;
+    for (int64_t it = 0; it < max_iter; ++it) {
+        double red;
+        if (r->closed) {
+            double v = s * r->inv_length;
+            if (isnan(v) || isinf(v)) return 1;
+            red = s - floor(v) * r->length;
+        } else {
+            red = 0.0 > s ? 0.0 : s;
+            red = r->length < red ? r->length : red;
+        }
+        double v = red * r->inv_h;
+        if (isnan(v)) return 1;
+        int64_t i = (int64_t)v;
+        i = r->m - 1 < i ? r->m - 1 : i;
+        double u = red - (double)i * r->h;
+        const double *k = r->rows + 36 * i;
+        px = ((k[0] * u + k[9]) * u + k[18]) * u + k[27];
+        py = ((k[1] * u + k[10]) * u + k[19]) * u + k[28];
+        d1x = ((k[3] * u + k[12]) * u + k[21]) * u + k[30];
+        d1y = ((k[4] * u + k[13]) * u + k[22]) * u + k[31];
+        d2x = ((k[6] * u + k[15]) * u + k[24]) * u + k[33];
+        d2y = ((k[7] * u + k[16]) * u + k[25]) * u + k[34];
+        dx = x - px;
+        dy = y - py;
+        g = d1x * dx + d1y * dy;
+        sp2 = d1x * d1x + d1y * d1y;
+        double h1 = sp2 - d2x * dx - d2y * dy, h2 = 0.2 * sp2;
+        double hess = h2 > h1 ? h2 : h1;
+        if (hess == 0.0) return 1;
+        double st = g / hess;
+        st = -max_step > st ? -max_step : st;
+        st = max_step < st ? max_step : st;
+        s = red + st;
+        if (!r->closed) {
+            s = 0.0 > s ? 0.0 : s;
+            s = r->length < s ? r->length : s;
+        }
+        moved = s - red;
+        ok = fabs(moved) < tol;
+        if (ok) break;
+    }
+    double sp = sqrt(sp2);
+    if (sp == 0.0 || sp2 * sp == 0.0) return 1;
+    double e_c = (d1x * dy - d1y * dx) / sp, e_l = g / sp;
+    double kappa = (d1x * d2y - d1y * d2x) / (sp2 * sp);
+    out[0] = s;
+    out[1] = e_c - kappa * e_l * moved;
+    out[2] = e_l + (kappa * e_c - 1.0) * moved;
+    out[3] = ok;
+    return 0;
+}
 """
 
 _RESAMPLE = r"""
@@ -250,6 +311,10 @@ def load(n: int, frame_fn: ca.Function):
                                                       ctypes.c_double, ctypes.c_double,
                                                       _P, _P, _P, _P]
                     lib.pmpc_project_near.restype = ctypes.c_int64
+                    lib.pmpc_project_point.argtypes = [_P, ctypes.c_double, ctypes.c_double,
+                                                       ctypes.c_double, ctypes.c_int64,
+                                                       ctypes.c_double, ctypes.c_double, _P]
+                    lib.pmpc_project_point.restype = ctypes.c_int64
                 _LIBS[n] = lib
         return _LIBS[n]
 
@@ -282,12 +347,23 @@ class RoadKernels:
         for name, arr in zip(("coeffs", "extra", "s", "s_new", "step", "kappa"), self._work):
             setattr(r, name, arr.ctypes.data)
         self._ref = ctypes.byref(r)
+        self._point = (ctypes.c_double * 4)()
+        self._pp = ctypes.addressof(self._point)
         self._tab = np.empty((n, 13))
         self._out = np.empty((3, n))
         self._pts = np.empty((n, 2))
         self._guess = np.empty(n)
         self._ptrs = tuple(a.ctypes.data for a in (self._tab, self._out[0], self._out[1],
                                                      self._out[2], self._pts, self._guess))
+
+    def project_point(self, x: float, y: float, s: float, max_iter: int, tol: float,
+                      max_step: float):
+        """``Centerline._newton_point``'s ``(s, e_c, e_l, ok)`` in floats, or None where
+        its Python would raise."""
+        pt = self._point
+        if self.lib.pmpc_project_point(self._ref, x, y, s, max_iter, tol, max_step, self._pp):
+            return None
+        return pt[0], pt[1], pt[2], pt[3] != 0.0
 
     def frame_table(self, s: np.ndarray) -> np.ndarray | None:
         """The frame table (n, 13) at ``s`` (n floats, contiguous), a new array; None on

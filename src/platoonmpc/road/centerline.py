@@ -489,8 +489,14 @@ class Centerline:
         rounding) without NumPy's per-call overhead; falls back to :meth:`project` (global
         search) if the warm start does not converge. Returns ``(s, e_c, e_l)`` [m].
         """
-        s, e_c, e_l, ok = self._newton_point(float(x), float(y), float(s_guess), max_iter,
-                                             tol, max_step)
+        x, y, s_guess = float(x), float(y), float(s_guess)
+        got = None
+        if _FRAME_FNS:  # the iterations in one native call (same operations)
+            kern = self._kernels(next(iter(_FRAME_FNS)))
+            if kern is not None:
+                got = kern.project_point(x, y, s_guess, max_iter, tol, max_step)
+        s, e_c, e_l, ok = got if got is not None else \
+            self._newton_point(x, y, s_guess, max_iter, tol, max_step)
         if not ok:
             fr = self.project(np.array([[x, y]]), np.array([s_guess]), max_iter=max_iter,
                               tol=tol, max_step=max_step)

@@ -1,0 +1,82 @@
+"""Native kernel of the receiver's physics check (:mod:`platoonmpc.comm.plausibility`).
+
+:meth:`~platoonmpc.comm.plausibility.PlausibilityChecker.check_physics` takes the largest
+speed and acceleration along a received plan: eight NumPy calls on arrays of N entries,
+whose per-call cost dominated. Here it is one C call, compiled at first use by
+:func:`platoonmpc.codegen.compiled_c` (cached; no compiler: :func:`plan_extremes` returns
+None and the checker keeps its NumPy path). The operations are NumPy's, in its order,
+with libm's ``hypot`` (NumPy's) and floating-point contraction off, so the numbers are
+NumPy's bit for bit (tests/comm).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import threading
+
+import numpy as np
+
+from ..codegen import compiled_c
+
+_SOURCE = r"""
+#pragma GCC optimize("fp-contract=off")
+#include <math.h>
+#include <stdint.h>
+
+/* out[0] = max_i |xy[i+1] - xy[i]| / dt, out[1] = max_i |v[i+1] - v[i]| / dt (v the
+   node velocities), as np.hypot(...).max(): NaN if any is NaN, -inf if none */
+void pmpc_plan_extremes(const double *xy, int64_t n, double dt, double *out) {
+    double top_v = -INFINITY, top_a = -INFINITY, pvx = 0.0, pvy = 0.0;
+    int nan_v = 0, nan_a = 0;
+    for (int64_t i = 0; i + 1 < n; ++i) {
+        double vx = (xy[2 * i + 2] - xy[2 * i]) / dt, vy = (xy[2 * i + 3] - xy[2 * i + 1]) / dt;
+        double h = hypot(vx, vy);
+        if (isnan(h)) nan_v = 1;
+        else if (h > top_v) top_v = h;
+        if (i > 0) {
+            double g = hypot(vx - pvx, vy - pvy) / dt;
+            if (isnan(g)) nan_a = 1;
+            else if (g > top_a) top_a = g;
+        }
+        pvx = vx;
+        pvy = vy;
+    }
+    out[0] = nan_v ? NAN : top_v;
+    out[1] = nan_a ? NAN : top_a;
+}
+"""
+
+_LIB: list = []
+_LOCK = threading.Lock()
+_OUT = threading.local()
+
+
+def _load():
+    with _LOCK:
+        if not _LIB:
+            lib = None if os.environ.get("PLATOONMPC_NO_CODEGEN") == "1" else \
+                compiled_c("pmpc_plan_extremes", _SOURCE)
+            if lib is not None:
+                fn = lib.pmpc_plan_extremes
+                fn.argtypes = [ctypes.c_void_p, ctypes.c_int64, ctypes.c_double, ctypes.c_void_p]
+                fn.restype = None
+            _LIB.append(lib)
+        return _LIB[0]
+
+
+def plan_extremes(xy: np.ndarray, dt: float) -> tuple[float, float] | None:
+    """Largest node-to-node speed and acceleration [m/s, m/s²] of the plan ``xy`` (n, 2)
+    (C-contiguous float64, n ≥ 2; the acceleration is -inf for n = 2) at node spacing
+    ``dt`` [s]; None without a compiler."""
+    lib = _LIB[0] if _LIB else _load()
+    if lib is None:
+        return None
+    try:
+        out, ptr = _OUT.buf
+    except AttributeError:
+        out = np.zeros(2)
+        ptr = out.ctypes.data
+        _OUT.buf = out, ptr
+    lib.pmpc_plan_extremes(xy.ctypes.data, xy.shape[0], dt, ptr)
+    return float(out[0]), float(out[1])
