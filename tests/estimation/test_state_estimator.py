@@ -556,4 +556,4 @@ def test_step_is_cheap():
     med = float(np.median(ts[100:])) * 1e6
     p90 = float(np.percentile(ts[100:], 90)) * 1e6
     print(f"StateEstimator.step median {med:.1f} µs, p90 {p90:.1f} µs")
-    assert med < 100.0    # ≈ 30 µs measured; a shared CI machine gets a wide margin
+    assert med < 100.0    # ≈ 13 µs measured; a shared CI machine gets a wide margin

@@ -404,6 +404,7 @@ class StateEstimator:
         self._kf_update = _with_constants(fn, (
             self.Ts, qw, qwl, qa, decay, cfg.low_speed_mps, vfloor, r_extra, r_scale, 0.0))
         self._patterns: dict = {}  # a reading's slot pattern -> its _Pattern
+        self._key_scale = np.r_[np.full(NX, 1.0 / self.Ts), np.zeros(2 * NX)]
         self._hist: deque[_Entry] = deque(maxlen=cfg.max_delay_steps + 1)
         self.dropped_late = 0
         self.reset(np.zeros(NX))
@@ -576,14 +577,19 @@ class StateEstimator:
     def _pattern(self, meas: Measurement):
         """The reading's :class:`_Pattern` (cached: the sensors repeat a few patterns),
         its values and σ (copies; σ filled from the configuration where absent)."""
-        # NaN where a slot has no value or no age: not a reading (ages in whole steps)
-        steps = np.rint(meas.age_s / self.Ts) + meas.values * 0.0
-        key = steps.tobytes() + (meas.sigma * 0.0).tobytes()
+        # ages in whole steps, values and σ to 0, NaN kept (absent), −0 made +0: the key
+        w = np.concatenate((meas.age_s, meas.values, meas.sigma))
+        np.multiply(w, self._key_scale, out=w)
+        np.rint(w, out=w)
+        w += 0.0
+        key = w.tobytes()
         pat = self._patterns.get(key)
         if pat is None:
             if len(self._patterns) >= 256:  # (a few patterns in practice)
                 self._patterns.clear()
-            pat = self._patterns[key] = _pattern_of(steps, np.isnan(meas.sigma))
+            # a slot without a value or without an age is not a reading
+            pat = self._patterns[key] = _pattern_of(w[:NX] + w[NX:2 * NX],
+                                                    np.isnan(w[2 * NX:]))
         s = meas.sigma.copy()
         if pat.fill_sigma:
             s = np.where(np.isnan(s), self._sigma_cfg, s)
