@@ -54,6 +54,11 @@ __all__ = ["Car", "CarStep", "Spoof"]
 
 TRACK_MAX_AGE_S = 0.5  # outside ACC, a radar track coasting longer than this is not used
 
+try:  # np.interp's compiled core for float arrays (np.interp adds only argument checks)
+    from numpy._core.multiarray import interp as _interp
+except ImportError:  # pragma: no cover - another NumPy layout
+    _interp = np.interp
+
 
 @dataclass(frozen=True)
 class Spoof:
@@ -175,6 +180,7 @@ class Car:
         self._horizon = self._horizon_steps * self.Ts
         self._zero_cov = np.zeros((self.N + 1, 2, 2))  # the broadcast's without the GP
         self._zero_cov.setflags(write=False)
+        self._node_offsets: dict = {}  # (dt, nodes) -> a received plan's node times from its t_send
         self._needed = set(self.listens) | ({predecessor} if predecessor is not None else set())
         self._latest: dict[int, V2VMessage] = {}
         self._pred: dict[int, tuple[float, NeighbourPrediction]] = {}
@@ -412,8 +418,11 @@ class Car:
         if j in self._pred:  # the previous reconstruction at the message's node times
             t_prev, prev = self._pred[j]
             m = msg.xy.shape[0]
-            steps = self._horizon_steps if m == self.N + 1 else np.arange(m)
-            guess = np.interp(msg.t_send + msg.dt * steps, t_prev + self._horizon, prev.s)
+            offsets = self._node_offsets.get((msg.dt, m))
+            if offsets is None:  # msg.dt · (0 … m − 1), kept per spacing and size
+                steps = self._horizon_steps if m == self.N + 1 else np.arange(m)
+                offsets = self._node_offsets[(msg.dt, m)] = msg.dt * steps
+            guess = _interp(msg.t_send + offsets, t_prev + self._horizon, prev.s)
         p = SHARED.reconstruct(msg, self.reference, t, self.Ts, self.N + 1, guess,
                                self.tail_std)
         self._pred[j] = (t, p)

@@ -176,9 +176,12 @@ def reconstruct(msg: V2VMessage, reference: Centerline, t_now: float, Ts: float,
         sigma_s = np.sqrt(var_out)
     for a in (s_out, sigma_s, e_c):  # a prediction is shared (platoon.shared): immutable
         a.setflags(write=False)
-    return NeighbourPrediction(msg.sender, msg.seq, msg.regime, msg.length_m, msg.width_m,
-                               max(age, 0.0), s_out, sigma_s, e_c,
-                               msg.formation_offset_m, msg.speed_mps)
+    p = object.__new__(NeighbourPrediction)  # the frozen dataclass's fields, set at once
+    p.__dict__.update(sender=msg.sender, seq=msg.seq, regime=msg.regime, length_m=msg.length_m,
+                      width_m=msg.width_m, age_s=max(age, 0.0), s=s_out, sigma_s=sigma_s,
+                      e_c=e_c, formation_offset_m=msg.formation_offset_m,
+                      speed_mps=msg.speed_mps)
+    return p
 
 
 _RESAMPLING: dict = {}   # (age, n_nodes, Ts, dt, m, σ_v) -> read-only (u, beyond, tail var)
