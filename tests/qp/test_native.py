@@ -179,3 +179,21 @@ def test_finish_gives_the_states_and_slacks_of_numpy(qps_and_refs):
         np.testing.assert_allclose(sol.x, c.states(w), rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(sol.slack, c.slack(w), rtol=1e-12, atol=1e-12)
         assert np.all(sol.slack[:, ~qp.dims.soft] == 0.0)
+
+
+def test_moved_active_set_is_the_nonzero_part_of_the_moved_multipliers(qps_and_refs):
+    """The warm start's moved active set from the active rows alone equals flatnonzero and
+    take of all rows' multipliers moved one stage on (signed zeros dropped as there)."""
+    qps, _ = qps_and_refs
+    s = solver(qps[0].dims, True)
+    s.solve(qps[0])
+    rng = np.random.default_rng(11)
+    for _ in range(500):
+        act = np.unique(rng.integers(0, s._nrow, rng.integers(0, 40)))
+        lam = rng.normal(size=act.size)
+        lam[rng.random(act.size) < 0.1] = -0.0
+        s._act, s._act_lam = act, lam
+        full = s._warm_lam(True)
+        P = np.flatnonzero(full)
+        got = s._moved_active_set()
+        assert np.array_equal(got[0], P) and np.array_equal(got[1], full.take(P))

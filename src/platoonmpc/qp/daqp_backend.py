@@ -189,6 +189,13 @@ class DaqpSolver(QpSolver):
         shift = np.concatenate([c.shift_inputs(np.arange(n)), n + c.shift_rows(np.arange(m))])
         shift[self._zero] = n + m
         self._shift = shift
+        # the same map inverted: the rows that take row a's multiplier once moved on
+        order = np.argsort(shift, kind="stable")
+        starts = np.searchsorted(shift[order], np.arange(n + m + 1))
+        self._moved_to = [order[starts[a]:starts[a + 1]].tolist() for a in range(n + m)]
+        self._no_rows, self._no_lams = np.zeros(0, dtype=np.intp), np.zeros(0)
+        self._no_rows.setflags(write=False)
+        self._no_lams.setflags(write=False)
         self._lam_full = np.zeros(n + m + 1)
         lib = _native.load() if self.native else None
         self._ws = None if lib is None else _native.Workspace(
@@ -249,6 +256,24 @@ class DaqpSolver(QpSolver):
         """``w = C⁻ᵀ z``."""
         return lapack.dtrtrs(self._C, z, lower=1, trans=1)[0]
 
+    def _moved_active_set(self) -> tuple[np.ndarray, np.ndarray]:
+        """The rows and multipliers of :meth:`_warm_lam` ``(True)`` that are nonzero
+        (``np.flatnonzero`` and ``take`` of it, from the few active rows instead of all)."""
+        rows, lams = [], []
+        moved_to = self._moved_to
+        for a, la in zip(self._act.tolist(), self._act_lam.tolist()):
+            if la != 0.0:
+                for r in moved_to[a]:
+                    rows.append(r)
+                    lams.append(la)
+        if not rows:
+            return self._no_rows, self._no_lams
+        P, lam = np.array(rows, dtype=np.intp), np.array(lams)
+        if any(b <= a for a, b in zip(rows, rows[1:])):  # mostly in order already
+            order = P.argsort(kind="stable")
+            P, lam = P[order], lam[order]
+        return P, lam
+
     def _warm_lam(self, shift: bool) -> np.ndarray:
         """Multipliers of the last solution on all rows, moved one stage on if ``shift``."""
         lam = self._lam_full
@@ -271,9 +296,7 @@ class DaqpSolver(QpSolver):
         order = ((True, False) if self._prefer_shift else (False, True)) if shift else (False,)
         for attempt, moved in enumerate(order):
             if moved:
-                lam = self._warm_lam(True)
-                P = np.flatnonzero(lam)
-                guess = (P, lam.take(P))
+                guess = self._moved_active_set()
             else:
                 guess = (self._act, self._act_lam)
                 if self._act_data is None and self._act.size and self._ws is None:

@@ -1,28 +1,31 @@
-"""Native kernels of the road's per-step calls: the frame table, the warm projection, the
-re-sampling of a received plan.
+"""Native kernels of the road's per-step calls: the frame table, the warm projections of a
+plan and of one point, the re-sampling of a received plan.
 
-A controller step evaluates the path frame along its plan, and a receiver projects every
-neighbour's plan onto its reference (:meth:`~platoonmpc.road.centerline.Centerline.
-project_near`) and re-samples it on its own horizon
-(:func:`~platoonmpc.platoon.neighbour.reconstruct`): a few dozen NumPy calls on arrays of
-N + 1 entries each, whose per-call cost, not arithmetic, dominated (≈ 45 µs a
-reconstruction in the closed loop). Here each is one C call, compiled at first use by
+A controller step evaluates the path frame along its plan and projects the car onto its
+reference; a receiver projects every neighbour's plan onto its reference
+(:meth:`~platoonmpc.road.centerline.Centerline.project_near`) and re-samples it on its own
+horizon (:func:`~platoonmpc.platoon.neighbour.reconstruct`): a few dozen NumPy calls on
+arrays of N + 1 entries, or a Python loop of float operations, whose per-call cost, not
+arithmetic, dominated. Here each is one C call, compiled at first use by
 :func:`platoonmpc.codegen.compiled_c` (cached; no compiler: :func:`load` returns None and
-the callers keep their NumPy paths).
+the callers keep their own paths). Measured hot (N + 1 = 21): a reconstruction 50 → 18 µs,
+the frame 16.5 → 8.7 µs, ``project_near`` 29 → 6 µs, ``project_point`` 4.5 → 1.7 µs.
 
-**The same numbers.** The C source holds two parts:
+**The same numbers.** The C source of the road kernels holds two parts:
 
 1. the frame of ``n`` points exactly as :func:`~platoonmpc.road.centerline._frame_function`
    has it compiled (the CasADi code of the same function, compiled with the same flags),
    called through a pointer so that it is never inlined into part 2;
-2. the operations of the NumPy paths (reduction of s, knot interval, local coordinate,
-   Newton iterations, ``np.interp``), in the same order, with floating-point contraction
-   off (``fp-contract=off``: no fused multiply-adds, which NumPy does not use either), so
-   every result is rounded as NumPy rounds it.
+2. the operations of the NumPy (or Python float) paths — reduction of s, knot interval,
+   local coordinate, Newton iterations, ``np.interp`` (in a library of its own) — in the
+   same order, with floating-point contraction off (``fp-contract=off``: no fused
+   multiply-adds, which NumPy's and Python's arithmetic do not use either), and ``min`` /
+   ``max`` / ``np.clip`` with their own tie rules (a signed zero is kept or not as they
+   keep it), so every result is rounded as there.
 
-Anything the NumPy path would treat specially (a NaN, a point that does not converge)
-makes a kernel return nonzero, and the caller then runs its NumPy path, which decides.
-The tests compare both paths bit for bit.
+Anything the other path would treat specially (a NaN, a point that does not converge, a
+division by zero) makes a kernel return nonzero, and the caller then runs its own path,
+which decides. The tests compare both paths bit for bit (tests/road/test_road_native.py).
 """
 
 from __future__ import annotations
