@@ -48,17 +48,24 @@ def test_fires_on_an_outside_car_and_the_loop_stays_safe(scenario, monkeypatch):
     assert m["qp_failures"] == 0 and m["lane_violations"] == 0
 
 
-@pytest.mark.parametrize("scenario", ["single-lap", "single-braking"])
+@pytest.mark.parametrize("scenario, fires", [("single-lap", True), ("single-braking", False)])
 def test_with_an_estimated_state_quiet_on_the_bundled_plant_firing_on_an_outside_car(
-        scenario, monkeypatch):
+        scenario, fires, monkeypatch):
     """RTK-class sensors and the car's EKF: the test counts the estimate's covariance
     (Context.state_cov, gp_trust module notes). Without it the shipped GP was distrusted
-    on nearly every step of an RTK-sensed run on the very plant it was trained on."""
+    on nearly every step of an RTK-sensed run on the very plant it was trained on.
+
+    With noise the test sees the GP's errors only as far as they stand out of the
+    estimator's: on the outside car it fires in ``single-lap`` (the softer tyres in the
+    curves); in ``single-braking`` it stays quiet and the outside car stays safe. (With
+    that scenario's former steering-rate weight S_δ = 1000 it fired there, 61 steps, on
+    a lateral loop that was marginal, ×1.03 per second with the GP on:
+    tests/sim/test_lateral_loop.py. Ideal sensing: it fires, test above.)"""
     from platoonmpc.estimation.sensors import SensorConfig
 
     monkeypatch.syspath_prepend(str(SIM_TESTS))
     sensing = SensorConfig().model_dump(mode="json")
-    for plant, quiet in ((None, True), ("outside_plant:SoftCar", False)):
+    for plant, quiet in ((None, True), ("outside_plant:SoftCar", not fires)):
         sc = {"sensing": sensing} if plant is None else {"sensing": sensing, "plant": plant}
         run = load_run_config(scenario_file(scenario)).replace(
             scenario=sc, controller={"gp": {"enabled": True}})
@@ -69,3 +76,4 @@ def test_with_an_estimated_state_quiet_on_the_bundled_plant_firing_on_an_outside
         else:
             assert c["gp_distrust_episodes"] >= 1
         assert m["qp_failures"] == 0 and m["lane_violations"] == 0
+        assert m["friction_violations"] == 0
