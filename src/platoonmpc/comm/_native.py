@@ -20,7 +20,11 @@ import numpy as np
 from ..codegen import compiled_c
 
 _SOURCE = r"""
+#ifdef __clang__
+#pragma clang fp contract(off)
+#else
 #pragma GCC optimize("fp-contract=off")
+#endif
 #include <math.h>
 #include <stdint.h>
 

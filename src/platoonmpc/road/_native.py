@@ -42,7 +42,11 @@ import numpy as np
 from ..codegen import compiled_c
 
 _KERNELS = r"""
+#ifdef __clang__
+#pragma clang fp contract(off)
+#else
 #pragma GCC optimize("fp-contract=off")
+#endif
 #include <math.h>
 #include <stdint.h>
 #include <string.h>
@@ -216,7 +220,11 @@ int64_t pmpc_project_point(const road_t *r, double x, double y, double s, int64_
 """
 
 _RESAMPLE = r"""
+#ifdef __clang__
+#pragma clang fp contract(off)
+#else
 #pragma GCC optimize("fp-contract=off")
+#endif
 #include <math.h>
 #include <stdint.h>
 
