@@ -81,6 +81,13 @@ def compiled(fn: ca.Function) -> ca.Function:
     if find_compiler() is None:
         _warn_once("no C compiler found")
         return fn
+    lib = _library(fn.name(), casadi_source(fn).encode())
+    return fn if lib is None else ca.external(fn.name(), str(lib))
+
+
+def casadi_source(fn: ca.Function) -> str:
+    """The C code CasADi generates for ``fn`` (no header): what :func:`compiled` builds,
+    and what hand-written kernels that call ``fn`` are appended to."""
     with tempfile.TemporaryDirectory() as tmp:
         cname = f"{fn.name()}.c"
         gen = ca.CodeGenerator(cname, {"with_header": False})
@@ -91,9 +98,7 @@ def compiled(fn: ca.Function) -> ca.Function:
             gen.generate()
         finally:
             os.chdir(cwd)
-        source = Path(tmp, cname).read_bytes()
-    lib = _library(fn.name(), source)
-    return fn if lib is None else ca.external(fn.name(), str(lib))
+        return Path(tmp, cname).read_text()
 
 
 def compiled_c(name: str, source: str) -> ctypes.CDLL | None:
@@ -108,6 +113,24 @@ def compiled_c(name: str, source: str) -> ctypes.CDLL | None:
         return None
     lib = _library(name, source.encode())
     return None if lib is None else ctypes.CDLL(str(lib))
+
+
+_ONCE: dict = {}  # name -> library or None (once tried)
+_ONCE_LOCK = threading.Lock()
+
+
+def compiled_c_once(name: str, source, declare=None) -> ctypes.CDLL | None:
+    """:func:`compiled_c` once per process and ``name`` (thread-safe): later calls return
+    the same library (or None). ``source`` is the C source or a callable returning it
+    (built only on the first call); ``declare(lib)`` sets the functions' ctypes argument
+    and result types once the library is loaded."""
+    with _ONCE_LOCK:
+        if name not in _ONCE:
+            lib = compiled_c(name, source() if callable(source) else source)
+            if lib is not None and declare is not None:
+                declare(lib)
+            _ONCE[name] = lib
+        return _ONCE[name]
 
 
 @functools.lru_cache(maxsize=None)

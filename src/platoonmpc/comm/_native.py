@@ -12,12 +12,11 @@ NumPy's bit for bit (tests/comm).
 from __future__ import annotations
 
 import ctypes
-import os
 import threading
 
 import numpy as np
 
-from ..codegen import compiled_c
+from ..codegen import compiled_c_once
 
 _SOURCE = r"""
 #ifdef __clang__
@@ -51,22 +50,20 @@ void pmpc_plan_extremes(const double *xy, int64_t n, double dt, double *out) {
 }
 """
 
-_LIB: list = []
-_LOCK = threading.Lock()
+_LIB: list = []  # [library or None] once tried: the hot path's check without a lock
 _OUT = threading.local()
 
 
+def _declare(lib) -> None:
+    lib.pmpc_plan_extremes.argtypes = [ctypes.c_void_p, ctypes.c_int64, ctypes.c_double,
+                                       ctypes.c_void_p]
+    lib.pmpc_plan_extremes.restype = None
+
+
 def _load():
-    with _LOCK:
-        if not _LIB:
-            lib = None if os.environ.get("PLATOONMPC_NO_CODEGEN") == "1" else \
-                compiled_c("pmpc_plan_extremes", _SOURCE)
-            if lib is not None:
-                fn = lib.pmpc_plan_extremes
-                fn.argtypes = [ctypes.c_void_p, ctypes.c_int64, ctypes.c_double, ctypes.c_void_p]
-                fn.restype = None
-            _LIB.append(lib)
-        return _LIB[0]
+    if not _LIB:
+        _LIB.append(compiled_c_once("pmpc_plan_extremes", _SOURCE, _declare))
+    return _LIB[0]
 
 
 def plan_extremes(xy: np.ndarray, dt: float) -> tuple[float, float] | None:

@@ -32,14 +32,12 @@ from __future__ import annotations
 
 import ctypes
 import os
-import tempfile
 import threading
-from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
-from ..codegen import compiled_c
+from ..codegen import casadi_source, compiled_c_once
 
 _KERNELS = r"""
 #ifdef __clang__
@@ -285,49 +283,29 @@ class _Road(ctypes.Structure):
                 ("step", _P), ("kappa", _P)]
 
 
-_LIBS: dict = {}  # n -> library or None (once tried)
-_LOCK = threading.Lock()
-
-
-def _frame_source(fn: ca.Function) -> str:
-    """The CasADi C code of ``fn`` (the frame of n points), as :func:`~platoonmpc.codegen.
-    compiled` generates it."""
-    with tempfile.TemporaryDirectory() as tmp:
-        cname = f"{fn.name()}.c"
-        gen = ca.CodeGenerator(cname, {"with_header": False})
-        gen.add(fn)
-        cwd = os.getcwd()
-        try:
-            os.chdir(tmp)
-            gen.generate()
-        finally:
-            os.chdir(cwd)
-        return Path(tmp, cname).read_text()
 
 
 def load(n: int, frame_fn: ca.Function):
     """The kernels for frames of ``n`` points (``frame_fn``: the uncompiled CasADi frame
     of :func:`~platoonmpc.road.centerline._frame_function`), or None without a compiler."""
-    with _LOCK:
-        if n not in _LIBS:
-            if os.environ.get("PLATOONMPC_NO_CODEGEN") == "1":
-                _LIBS[n] = None
-            else:
-                src = _frame_source(frame_fn) + _KERNELS.replace("FRAME_SYMBOL", frame_fn.name())
-                lib = compiled_c(f"pmpc_road_kernels{n}", src)
-                if lib is not None:
-                    lib.pmpc_frame_table.argtypes = [_P, _P, _P]
-                    lib.pmpc_frame_table.restype = ctypes.c_int64
-                    lib.pmpc_project_near.argtypes = [_P, _P, _P, ctypes.c_int64,
-                                                      ctypes.c_double, ctypes.c_double,
-                                                      _P, _P, _P, _P]
-                    lib.pmpc_project_near.restype = ctypes.c_int64
-                    lib.pmpc_project_point.argtypes = [_P, ctypes.c_double, ctypes.c_double,
-                                                       ctypes.c_double, ctypes.c_int64,
-                                                       ctypes.c_double, ctypes.c_double, _P]
-                    lib.pmpc_project_point.restype = ctypes.c_int64
-                _LIBS[n] = lib
-        return _LIBS[n]
+    if os.environ.get("PLATOONMPC_NO_CODEGEN") == "1":  # not even CasADi's source
+        return None
+    return compiled_c_once(
+        f"pmpc_road_kernels{n}",
+        lambda: casadi_source(frame_fn) + _KERNELS.replace("FRAME_SYMBOL", frame_fn.name()),
+        _declare_kernels)
+
+
+def _declare_kernels(lib) -> None:
+    lib.pmpc_frame_table.argtypes = [_P, _P, _P]
+    lib.pmpc_frame_table.restype = ctypes.c_int64
+    lib.pmpc_project_near.argtypes = [_P, _P, _P, ctypes.c_int64, ctypes.c_double,
+                                      ctypes.c_double, _P, _P, _P, _P]
+    lib.pmpc_project_near.restype = ctypes.c_int64
+    lib.pmpc_project_point.argtypes = [_P, ctypes.c_double, ctypes.c_double,
+                                       ctypes.c_double, ctypes.c_int64, ctypes.c_double,
+                                       ctypes.c_double, _P]
+    lib.pmpc_project_point.restype = ctypes.c_int64
 
 
 class RoadKernels:
@@ -426,16 +404,15 @@ class _ResampleWork:
 _WORK = threading.local()  # per thread: {(n, m): _ResampleWork}
 
 
+def _declare_resample(lib) -> None:
+    lib.pmpc_resample.argtypes = [_P]
+    lib.pmpc_resample.restype = None
+
+
 def _resampler():
-    with _LOCK:
-        if not _RESAMPLER:
-            lib = None if os.environ.get("PLATOONMPC_NO_CODEGEN") == "1" else \
-                compiled_c("pmpc_resample", _RESAMPLE)
-            if lib is not None:
-                lib.pmpc_resample.argtypes = [_P]
-                lib.pmpc_resample.restype = None
-            _RESAMPLER.append(lib)
-        return _RESAMPLER[0]
+    if not _RESAMPLER:
+        _RESAMPLER.append(compiled_c_once("pmpc_resample", _RESAMPLE, _declare_resample))
+    return _RESAMPLER[0]
 
 
 def resample(u, beyond, tail_var, nodes, s, var, e_c, dt: float):
