@@ -28,6 +28,8 @@ def test_closed_loop_cost_hand_computed():
 
 def test_bench_backend_reports_percentiles():
     r = bench_backend("daqp", "single-lap", duration_s=1.5)
+    # the back-end's own clock is read on every step the car took (its phased step too)
+    assert len(r["samples"]["qp_solver_ms"]) == len(r["samples"]["step_ms"]) > 0
     assert r["step_ms"]["max"] >= r["step_ms"]["p99"] >= r["step_ms"]["median"] >= 0.0
     assert r["qp_solver_ms"]["median"] <= r["qp_native_ms"]["median"] <= r["qp_ms"]["median"]
     assert 0.0 <= r["solver_calls_zero_fraction"] <= 1.0

@@ -101,7 +101,13 @@ class _Instrumented:
         return getattr(self._ctrl, name)
 
     def step(self, *args):
-        res = self._ctrl.step(*args)
+        return self._record(self._ctrl.step(*args))
+
+    def step_phases(self, *args):
+        """The controller's phased step (what a car calls), recorded when it completes."""
+        return self._record((yield from self._ctrl.step_phases(*args)))
+
+    def _record(self, res):
         self.solver_ms.append(self.clock.ms)
         self.native_ms.append(self.clock.native_ms)
         self.rounds.append(self.clock.rounds)
