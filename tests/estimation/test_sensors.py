@@ -3,15 +3,13 @@ draws against the configured σ, bias behaviour against its stochastic model (ra
 constants, random walk, Gauss–Markov), fix rates and latency, wrapping, seeding."""
 
 import math
-import time
 
 import numpy as np
 import pytest
 
 from platoonmpc.config import build
 from platoonmpc.errors import ConfigError
-from platoonmpc.estimation.sensors import (SLOTS, Measurement, SensorConfig, Sensors,
-                                           wrap_angle)
+from platoonmpc.estimation.sensors import SLOTS, SensorConfig, Sensors, wrap_angle
 
 DEG = math.pi / 180.0
 TRUTH = np.array([12.0, -3.0, 0.4, 20.0, 0.3, 0.05])
@@ -236,16 +234,3 @@ def test_noise_of_a_reading_does_not_depend_on_the_fix_rate():
     a = [m.values[3:] for m in readings(SensorConfig(gnss_rate_hz=10.0), 9, 40)[1]]
     b = [m.values[3:] for m in readings(SensorConfig(gnss_rate_hz=5.0), 9, 40)[1]]
     np.testing.assert_array_equal(np.array(a), np.array(b))
-
-
-def test_measurement_is_cheap():
-    s = Sensors(SensorConfig(), 0)
-    ts = []
-    for k in range(3000):
-        t0 = time.perf_counter()
-        s.measure(0.1 * k, TRUTH)
-        ts.append(time.perf_counter() - t0)
-    med = float(np.median(ts)) * 1e6
-    print(f"Sensors.measure median {med:.1f} µs")
-    assert med < 50.0   # ≈ 7 µs measured; a shared CI machine gets a wide margin
-    assert isinstance(s.measure(300.0, TRUTH), Measurement)

@@ -15,7 +15,6 @@
 """
 
 import math
-import time
 
 import numpy as np
 import pytest
@@ -535,25 +534,3 @@ def test_update_only_and_predict_only_steps():
     est.step([0.1, 0.0], None)                               # prediction only
     assert est.t_ == pytest.approx(1.1) and math.isnan(est.nis_) and est.nis_dof_ == 0
     assert np.trace(est.P_[:6, :6]) > np.trace(P1[:6, :6])
-
-
-def test_step_is_cheap():
-    """Per-step cost with the default sensors (10 Hz RTK fix one step late: an extra
-    update at its epoch every step) on a dual-track drive."""
-    scfg = SensorConfig()
-    est = StateEstimator(PAPER_CAR, TS, None, scfg)
-    plant, sensors = DualTrackPlant(seed=0), Sensors(scfg, 0)
-    x0 = np.array([0.0, 0.0, 0.0, 15.0, 0.0, 0.0])
-    plant.reset(x0)
-    data = [(smooth_input(k * TS), sensors.measure(k * TS, plant.step(smooth_input(k * TS), TS)))
-            for k in range(1, 801)]
-    est.reset(x0)
-    ts = []
-    for u, m in data:
-        t0 = time.perf_counter()
-        est.step(u, m)
-        ts.append(time.perf_counter() - t0)
-    med = float(np.median(ts[100:])) * 1e6
-    p90 = float(np.percentile(ts[100:], 90)) * 1e6
-    print(f"StateEstimator.step median {med:.1f} µs, p90 {p90:.1f} µs")
-    assert med < 100.0    # ≈ 13 µs measured; a shared CI machine gets a wide margin

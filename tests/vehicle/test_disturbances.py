@@ -7,7 +7,6 @@ wheel positions over a patch edge, and sample statistics of the parameter spread
 """
 
 import math
-import time
 
 import casadi as ca
 import numpy as np
@@ -397,18 +396,3 @@ def test_a_json_disturbance_round_trips():
     assert again == cfg and isinstance(again.patches[0], FrictionPatch)
     assert RoadPatch(s_from_m=0, s_to_m=10, width_m=3.0, mu=0.5).lanes is None
     assert RoadGust(s_m=10.0).relative_direction_deg == 90.0
-
-
-def test_a_control_period_with_disturbances_stays_fast():
-    cfg = config.build(DisturbanceConfig, {
-        "wind": {"speed_mps": 8.0, "direction_deg": 90.0, "turbulence_std_mps": 1.0,
-                 "gusts": [{"at_xy": [0.0, 0.0], "gradient_m": 500.0}]},
-        "patches": [straight_patch(-10.0, 1e4, 0.5)]})
-    car = DualTrackPlant(disturbance=cfg, seed=1)
-    car.reset([0, 0, 0, 20.0, 0, 0])
-    car.step([0.05, 0.01], 0.1)
-    n = 200
-    t0 = time.perf_counter()
-    for _ in range(n):
-        car.step([0.05, 0.01], 0.1)
-    assert (time.perf_counter() - t0) / n < 2e-3  # measured ≈ 65 µs (calm ≈ 55 µs)

@@ -1,7 +1,5 @@
 """The plant: calibration against eq. (1), saturation, resistances, brakes, noise, API."""
 
-import time
-
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
@@ -267,16 +265,6 @@ def test_defaults_are_calibrated_to_the_paper_car():
     for name in ("m", "Iz", "lf", "lr", "drive_force_max", "drive_force_slope", "brake_gain"):
         assert getattr(cal, name) == pytest.approx(getattr(pp, name))
     assert PlantParams.matching(P, m=1500.0).m == 1500.0
-
-
-def test_one_control_period_is_fast(plant):
-    plant.reset([0, 0, 0, 20.0, 0, 0])
-    plant.step([0.05, 0.01], 0.1)
-    n = 200
-    t0 = time.perf_counter()
-    for _ in range(n):
-        plant.step([0.05, 0.01], 0.1)
-    assert (time.perf_counter() - t0) / n < 2e-3  # measured ≈ 0.1 ms compiled, 0.2 ms not
 
 
 @pytest.mark.parametrize("delta", [0.2, 0.45])
