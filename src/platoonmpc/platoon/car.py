@@ -53,6 +53,7 @@ from .shared import SHARED
 __all__ = ["Car", "CarStep", "Spoof"]
 
 TRACK_MAX_AGE_S = 0.5  # outside ACC, a radar track coasting longer than this is not used
+NODE_OFFSETS_KEPT = 16  # (spacing, size) pairs of received plans whose node times are kept
 
 try:  # np.interp's compiled core for float arrays (np.interp adds only argument checks)
     from numpy._core.multiarray import interp as _interp
@@ -421,7 +422,9 @@ class Car:
             offsets = self._node_offsets.get((msg.dt, m))
             if offsets is None:  # msg.dt · (0 … m − 1), kept per spacing and size
                 steps = self._horizon_steps if m == self.N + 1 else np.arange(m)
-                offsets = self._node_offsets[(msg.dt, m)] = msg.dt * steps
+                offsets = msg.dt * steps
+                if len(self._node_offsets) < NODE_OFFSETS_KEPT:  # a sender varying dt
+                    self._node_offsets[(msg.dt, m)] = offsets    # cannot grow it
             guess = _interp(msg.t_send + offsets, t_prev + self._horizon, prev.s)
         p = SHARED.reconstruct(msg, self.reference, t, self.Ts, self.N + 1, guess,
                                self.tail_std)
