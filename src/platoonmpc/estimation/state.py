@@ -46,14 +46,15 @@ the model's own Jacobian), ``Q_w = diag(q_accel_*)²``: σ = 1.0, 0.6, 0.4 by de
 independent position and heading floors (what the correlation leaves: ≈ 0.4–1.3 mm and
 0.5 mrad per step) and the error states' own noise.
 
-These σ describe the model's mismatch, not a closed loop's tuning: the weave of
-``plf-emergency-braking`` with sensing and the GP off (issue 10) is the controller's own
-lateral loop, unstable at 30 m/s with that scenario's q_c = 80 against the plant's 0.1 s
-steering lag, which eq. (1) does not have (a 5 mrad heading error injected once into the
+These σ describe the model's mismatch, not a closed loop's tuning: the weave that
+``plf-emergency-braking`` had with sensing and the GP off (issue 10) was the controller's
+own lateral loop, unstable at 30 m/s with that scenario's q_c = 80 and the default
+steering-rate weight against the plant's 0.1 s steering lag, which eq. (1) does not have (a 5 mrad heading error injected once into the
 true state fed back grows ×1.5 per second; without the lag it decays ×0.15 per second;
 with ideal sensing a 2 cm initial offset puts the platoon off the road). The estimate's
-noise only starts it; a smaller q_accel_y/ω (0.3/0.2) starts it later (sensor seed 2
-still leaves the lane).
+noise only started it; a smaller q_accel_y/ω (0.3/0.2) started it later (sensor seed 2
+still left the lane). The braking scenarios now weight the steering rate 16×, which
+damps it (tests/sim/test_lateral_loop.py).
 
 **Near standstill** eq. (1) is not the car: its brakes push a car at rest backwards
 (−7.7 m/s² at D = −1) and, under the slip-angle guard, its tyres turn a car at rest whose
