@@ -1,5 +1,7 @@
 """Run-time code generation: same numbers as CasADi's interpreter, cached, fallback."""
 
+import ctypes
+import os
 import warnings
 
 import casadi as ca
@@ -40,6 +42,41 @@ def test_fallback_without_compiler_warns_once(monkeypatch):
     assert g1 is f and g2 is f
     msgs = [w for w in caught if "no C compiler" in str(w.message)]
     assert len(msgs) == 1
+
+
+def test_casadi_source_is_what_compiled_builds(tmp_path, monkeypatch):
+    """The road kernels append to casadi_source(fn): it is the code compiled() builds
+    (the same bytes, so the same cache entry)."""
+    monkeypatch.setenv("PLATOONMPC_CACHE", str(tmp_path))
+    f = _fn()
+    src = codegen.casadi_source(f)
+    assert f.name() in src and "casadi_real" in src
+    codegen.compiled(f)
+    (lib,) = (tmp_path / "codegen").glob("*.so")
+    assert lib.name.startswith(f.name() + "_")
+    assert codegen.casadi_source(f) == src   # deterministic: a rebuild hits the cache
+
+
+def test_compiled_c_once_builds_loads_and_declares_once(tmp_path, monkeypatch):
+    monkeypatch.setenv("PLATOONMPC_CACHE", str(tmp_path))
+    built, declared = [], []
+
+    def source():
+        built.append(1)
+        return "long long pmpc_test_seven(void) { return 7; }\n"
+
+    def declare(lib):
+        declared.append(lib)
+        lib.pmpc_test_seven.restype = ctypes.c_longlong
+
+    name = f"pmpc_test_once_{os.getpid()}"
+    a = codegen.compiled_c_once(name, source, declare)
+    b = codegen.compiled_c_once(name, source, declare)
+    if codegen.find_compiler() is None:
+        assert a is None and b is None
+        return
+    assert a is b and len(built) == 1 and declared == [a]
+    assert a.pmpc_test_seven() == 7
 
 
 def test_buffered_call_equals_the_dm_call():
