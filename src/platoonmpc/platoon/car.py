@@ -53,7 +53,6 @@ from .shared import SHARED
 __all__ = ["Car", "CarStep", "Spoof"]
 
 TRACK_MAX_AGE_S = 0.5  # outside ACC, a radar track coasting longer than this is not used
-NODE_OFFSETS_KEPT = 16  # (spacing, size) pairs of received plans whose node times are kept
 
 try:  # np.interp's compiled core for float arrays (np.interp adds only argument checks)
     from numpy._core.multiarray import interp as _interp
@@ -181,7 +180,6 @@ class Car:
         self._horizon = self._horizon_steps * self.Ts
         self._zero_cov = np.zeros((self.N + 1, 2, 2))  # the broadcast's without the GP
         self._zero_cov.setflags(write=False)
-        self._node_offsets: dict = {}  # (dt, nodes) -> a received plan's node times from its t_send
         self._needed = set(self.listens) | ({predecessor} if predecessor is not None else set())
         self._latest: dict[int, V2VMessage] = {}
         self._pred: dict[int, tuple[float, NeighbourPrediction]] = {}
@@ -419,13 +417,8 @@ class Car:
         if j in self._pred:  # the previous reconstruction at the message's node times
             t_prev, prev = self._pred[j]
             m = msg.xy.shape[0]
-            offsets = self._node_offsets.get((msg.dt, m))
-            if offsets is None:  # msg.dt · (0 … m − 1), kept per spacing and size
-                steps = self._horizon_steps if m == self.N + 1 else np.arange(m)
-                offsets = msg.dt * steps
-                if len(self._node_offsets) < NODE_OFFSETS_KEPT:  # a sender varying dt
-                    self._node_offsets[(msg.dt, m)] = offsets    # cannot grow it
-            guess = _interp(msg.t_send + offsets, t_prev + self._horizon, prev.s)
+            steps = self._horizon_steps if m == self.N + 1 else np.arange(m)
+            guess = _interp(msg.t_send + msg.dt * steps, t_prev + self._horizon, prev.s)
         p = SHARED.reconstruct(msg, self.reference, t, self.Ts, self.N + 1, guess,
                                self.tail_std)
         self._pred[j] = (t, p)

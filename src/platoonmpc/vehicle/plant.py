@@ -27,7 +27,7 @@ from .nominal import NU, NX, dynamics_expr, rk4_expr
 from .params import PAPER_CAR, VehicleParams
 from .disturbance import Disturbance, DisturbanceConfig, as_disturbance_config
 from .plant_model import (CALM, DISTURBANCE_NAMES, INTERNAL_NAMES, NE, NW, NZ, plant_integrator,
-                          plant_rhs)
+                          rk4_step_symbolic)
 from .plant_params import PlantNoise, PlantParams
 
 DT_MAX = 1.0  # s: longest step() accepted
@@ -75,20 +75,14 @@ def period_integrator(p: PlantParams, n_sub: int) -> ca.Function:
     """:func:`~.plant_model.plant_integrator` ``(z, u, w, e, h) -> z⁺`` with the chain of
     ``n_sub`` RK4 steps compiled as one loop in C.
 
-    The RK4 step is the expression of :func:`~.plant_model.rk4_step` (the same operations,
-    so the same code and the same numbers), here left symbolic so that the code
-    generator emits its ``mapaccum`` as a C loop around it: the chain compiled as an MX
+    The RK4 step is :func:`~.plant_model.rk4_step` before compilation
+    (:func:`~.plant_model.rk4_step_symbolic`: the same code and the same numbers), left
+    symbolic here so that the code generator emits its ``mapaccum`` as a C loop around
+    it: the chain compiled as an MX
     graph of calls to the separately compiled step costs ≈ 10 µs of call overhead per
     0.1 s period (40 steps). Without a C compiler, :func:`plant_integrator` itself.
     """
-    z, u, w, e, h = (ca.SX.sym(name, size) for name, size in
-                     (("z", NZ), ("u", 2), ("w", NW), ("e", NE), ("h", 1)))
-    k1 = plant_rhs(p, z, u, w, e)
-    k2 = plant_rhs(p, z + h / 2 * k1, u, w, e)
-    k3 = plant_rhs(p, z + h / 2 * k2, u, w, e)
-    k4 = plant_rhs(p, z + h * k3, u, w, e)
-    step = ca.Function("plant_rk4", [z, u, w, e, h], [z + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)],
-                       ["z", "u", "w", "e", "h"], ["z_next"])
+    step = rk4_step_symbolic(p)
     if n_sub == 1:
         fn = step
     else:

@@ -187,6 +187,13 @@ def rk4_step(p: PlantParams) -> ca.Function:
     Falls back to CasADi's interpreted SX function (warned once) without a C compiler;
     the shared library is cached on disk by :func:`platoonmpc.codegen.compiled`.
     """
+    return compiled(rk4_step_symbolic(p))
+
+
+def rk4_step_symbolic(p: PlantParams) -> ca.Function:
+    """:func:`rk4_step` before compilation: the SX function ``plant_rk4`` (callers that
+    compile a larger function around it, e.g. the period loop of
+    :func:`platoonmpc.vehicle.plant.period_integrator`, start from this)."""
     z = ca.SX.sym("z", NZ)
     u = ca.SX.sym("u", 2)
     w = ca.SX.sym("w", NW)
@@ -197,8 +204,8 @@ def rk4_step(p: PlantParams) -> ca.Function:
     k3 = plant_rhs(p, z + h / 2 * k2, u, w, e)
     k4 = plant_rhs(p, z + h * k3, u, w, e)
     zn = z + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    return compiled(ca.Function("plant_rk4", [z, u, w, e, h], [zn],
-                                ["z", "u", "w", "e", "h"], ["z_next"]))
+    return ca.Function("plant_rk4", [z, u, w, e, h], [zn], ["z", "u", "w", "e", "h"],
+                       ["z_next"])
 
 
 @lru_cache(maxsize=64)
