@@ -21,6 +21,7 @@ import hashlib
 import logging
 import os
 import platform
+import re
 import shlex
 import shutil
 import subprocess
@@ -228,3 +229,132 @@ class Buffered:
             dst[...] = src
         self._eval()
         return self.outputs
+
+
+# ---------------------------------------------------------------------- direct calls
+_OUT_COPY = re.compile(r"^  (?:if \(res\[\d+\]\) )?casadi_copy\((w\d+), \d+, (res\[\d+\](?:\+\d+)?)\);$")
+_CALL_RES = re.compile(r"^  res1\[\d+\]=(w\d+);$")
+_CALL_ARG = re.compile(r"^  arg1\[\d+\]=(w\d+);$")
+_WORK = re.compile(r"\bw\d+\b")
+
+
+def direct_outputs(source: str, name: str) -> tuple[str, int]:
+    """The generated C of an MX function with its calls writing outputs in place.
+
+    CasADi's code for an MX graph of function calls has each call write into the work
+    vector and then copies every output from there (``casadi_copy(w…, n, res[i]+o)``):
+    for the condensing ≈ 10⁵ numbers per call and the work vector's 0.3 MB in the
+    caches. Here a work variable whose value (from its one writing call to the next) is
+    copied to exactly one output and otherwise only read as a call's argument is that
+    output's memory instead: the call writes there, the readers read there, the copy goes.
+    A work variable used in any other way (inline operations, several outputs) is left as
+    it was. The numbers are the same (only where they are stored changes); the result
+    must then be called with *every* output pointer set (no ``NULL``: CasADi's own
+    calling convention allows those, so this code is for :class:`CompiledCall` only).
+
+    Returns the new source and the number of copies removed.
+    """
+    body = re.search(rf"CASADI_SYMBOL_EXPORT int {re.escape(name)}\(.*?\)\s*{{\s*return (casadi_f\d+)\(",
+                     source, re.S).group(1)  # the function's body, called by its entry point
+    start = source.index(f"static int {body}(")
+    end = source.index("\n}\n", start)
+    lines = source[start:end].split("\n")
+    kind: dict[int, str] = {}
+    uses: dict[str, list[int]] = {}
+    other: set[str] = set()
+    for i, ln in enumerate(lines[1:], 1):
+        names = set(_WORK.findall(ln))
+        if not names or ln.lstrip().startswith(("casadi_real", "/*")):
+            continue
+        for pat, k in ((_CALL_RES, "set"), (_CALL_ARG, "get"), (_OUT_COPY, "copy")):
+            m = pat.match(ln)
+            if m:
+                kind[i] = k
+                uses.setdefault(m.group(1), []).append(i)
+                other |= names - {m.group(1)}
+                break
+        else:
+            other |= names
+    removed = 0
+    for var, idx in uses.items():
+        if var in other or kind[idx[0]] != "set":
+            continue
+        values: list[list[int]] = []  # each value: its writing call, then its uses
+        for i in idx:
+            if kind[i] == "set":
+                values.append([])
+            values[-1].append(i)
+        for val in values:
+            copies = [i for i in val if kind[i] == "copy"]
+            if len(copies) != 1:
+                continue
+            dest = _OUT_COPY.match(lines[copies[0]]).group(2)
+            for i in val:
+                lines[i] = None if i == copies[0] else re.sub(rf"\b{var}\b", dest, lines[i])
+            removed += 1
+    return source[:start] + "\n".join(ln for ln in lines if ln is not None) + source[end:], removed
+
+
+class CompiledCall:
+    """A CasADi function's generated C (outputs in place, :func:`direct_outputs`), compiled
+    (cached) and called through ctypes on NumPy memory bound once.
+
+    The work vectors are the caller's, passed per call (:meth:`scratch` gives one per
+    thread): controllers that run one after the other in a thread then use the same
+    work memory, which stays in the caches, instead of one copy each (0.3 MB for the
+    condensing). Build with :func:`compiled_call`.
+    """
+
+    def __init__(self, fn: ca.Function, lib: ctypes.CDLL):
+        name = fn.name()
+        self.fn, self._lib = fn, lib
+        self._call = getattr(lib, name)
+        self._call.argtypes = [ctypes.c_void_p] * 4 + [ctypes.c_int]
+        self._call.restype = ctypes.c_int
+        sizes = [ctypes.c_longlong() for _ in range(4)]
+        getattr(lib, f"{name}_work")(*(ctypes.byref(s) for s in sizes))
+        self.sz_arg, self.sz_res, self.sz_iw, self.sz_w = (int(s.value) for s in sizes)
+        self._local = threading.local()
+
+    def scratch(self) -> tuple[int, int]:
+        """Addresses of this thread's work vectors ``(iw, w)`` for :meth:`bind`'s calls."""
+        got = getattr(self._local, "work", None)
+        if got is None:
+            iw, w = np.zeros(max(self.sz_iw, 1), dtype=np.int64), np.zeros(max(self.sz_w, 1))
+            self._local.arrays = (iw, w)
+            got = self._local.work = (iw.ctypes.data, w.ctypes.data)
+        return got
+
+    def bind(self, inputs: list, outputs: list):
+        """A call without arguments that evaluates the function on ``inputs`` (arrays) into
+        ``outputs`` (arrays, each exactly the output's nonzeros), with this thread's
+        :meth:`scratch`; raises RuntimeError if the code reports a failure."""
+        fn = self.fn
+        if len(inputs) != fn.n_in() or len(outputs) != fn.n_out():
+            raise ValueError(f"{fn.name()}: {fn.n_in()} inputs and {fn.n_out()} outputs")
+        for i, a in enumerate(inputs):
+            if a.size < fn.nnz_in(i) or a.dtype != np.float64 or not a.flags.c_contiguous:
+                raise ValueError(f"{fn.name()}: input {i} needs {fn.nnz_in(i)} contiguous floats")
+        for i, a in enumerate(outputs):
+            if a.size != fn.nnz_out(i) or a.dtype != np.float64 or not a.flags.c_contiguous:
+                raise ValueError(f"{fn.name()}: output {i} needs {fn.nnz_out(i)} contiguous floats")
+        arg = (ctypes.c_void_p * max(self.sz_arg, 1))(*[a.ctypes.data for a in inputs])
+        res = (ctypes.c_void_p * max(self.sz_res, 1))(*[a.ctypes.data for a in outputs])
+        call, scratch, name = self._call, self.scratch, fn.name()
+        pa, pr = ctypes.addressof(arg), ctypes.addressof(res)
+
+        def evaluate(_keep=(inputs, outputs, arg, res)) -> None:
+            if call(pa, pr, *scratch(), 0):
+                raise RuntimeError(f"{name}: the compiled code reported a failure")
+        return evaluate
+
+
+def compiled_call(fn: ca.Function) -> CompiledCall | None:
+    """:class:`CompiledCall` of ``fn`` (an MX function of calls: :func:`direct_outputs`),
+    or None where :func:`compiled` would fall back (no compiler, disabled, failed)."""
+    if os.environ.get("PLATOONMPC_NO_CODEGEN") == "1":
+        _warn_once("code generation disabled by PLATOONMPC_NO_CODEGEN=1")
+        return None
+    source, _ = direct_outputs(casadi_source(fn), fn.name())
+    lib = compiled_c(f"{fn.name()}_direct", source)
+    return None if lib is None else CompiledCall(fn, lib)

@@ -36,8 +36,13 @@ rows (symmetry, exact).
 
 **Output.** Every row of ``A``, ``Γ`` and ``H`` is its own output of the compiled function
 (a row of ``H`` as two: up to the diagonal block, and after it), only up to its last
-structural nonzero, and CasADi's buffer interface writes it straight into the row of the
-:class:`~platoonmpc.qp.condensed.CondensedQp` array; the structural zeros after it (and
+structural nonzero, written straight into the row of the
+:class:`~platoonmpc.qp.condensed.CondensedQp` array: the generated C is called through
+ctypes with its kernels writing the outputs in place (:func:`~platoonmpc.codegen.direct_outputs`:
+no copy out of the work vector) and one work vector per thread shared by all controllers
+(:class:`~platoonmpc.codegen.CompiledCall`; 0.3 MB that stay in the caches instead of one
+copy per car; hot 26 → 24 µs, with evicted caches 41 → 37 µs); without a compiler CasADi's
+buffer interface evaluates the same function into the same places. The structural zeros after it (and
 whole zero rows) are never written, they stay the zeros the arrays were created with
 (nothing else writes into them). So a step costs two native calls (stage map, condensing) and no conversion. Measured
 (``benchmarks/bench_condensing.py``, load ≈ 1.3): the condensing call ≈ 23 µs median when
@@ -52,13 +57,13 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from ..codegen import compiled
+from ..codegen import compiled, compiled_call
 from ..qp.condensed import CondensedQp
 from . import stage as st
 from .problem import MpccProblem
 
 
-_COMPILED: dict = {}  # structure key -> (compiled condensing function, zero-row mask, outputs)
+_COMPILED: dict = {}  # structure key -> (compiled condensing, zero-row mask, outputs)
 
 
 def live_patterns(stage, dims) -> dict[str, np.ndarray]:
@@ -338,7 +343,8 @@ class CondensedBuilder:
                tuple((k, v.tobytes()) for k, v in sorted(pat.items())))
         if key not in _COMPILED:  # building and hashing the code takes seconds: once per process
             fn, zero_rows, targets = self._function(problem, box)
-            _COMPILED[key] = compiled(fn), zero_rows, targets
+            direct = compiled_call(fn)
+            _COMPILED[key] = direct if direct is not None else compiled(fn), zero_rows, targets
         fn, zero_rows, targets = _COMPILED[key]
         self.qp.zero_rows[:] = zero_rows
         # two native calls, linked by the stage-output buffer: the stage map (compiled
@@ -346,15 +352,22 @@ class CondensedBuilder:
         self._sbuf, self._stage_eval = problem.stage.fn.buffer()
         self._sbuf.set_arg(0, memoryview(problem.P_rows))
         self._sbuf.set_res(0, memoryview(self._Y))
-        self._buf, self._cond_eval = fn.buffer()
-        for i, arr in enumerate((self._Y, problem.P_rows, self._K)):
-            self._buf.set_arg(i, memoryview(arr))
+        inputs = (self._Y, problem.P_rows, self._K)
+        nnz = fn.fn.nnz_out if hasattr(fn, "bind") else fn.nnz_out
         c.row_len[:] = c.gam_len[:] = 0  # rows never written are zero
+        outputs = []
         for i, (name, off) in enumerate(targets):  # each output into its place, in place
-            flat = getattr(c, name).reshape(-1)
-            self._buf.set_res(i, memoryview(flat[off:off + fn.nnz_out(i)]))
+            outputs.append(getattr(c, name).reshape(-1)[off:off + nnz(i)])
             if name in ("A", "Gam"):  # structural row lengths (solvers skip the rest)
-                (c.row_len if name == "A" else c.gam_len)[off // c.n] = fn.nnz_out(i)
+                (c.row_len if name == "A" else c.gam_len)[off // c.n] = nnz(i)
+        if hasattr(fn, "bind"):  # the generated C through ctypes, a work vector per thread
+            self._cond_eval = fn.bind(list(inputs), outputs)
+        else:  # without a C compiler: CasADi's own evaluation (same buffers)
+            self._buf, self._cond_eval = fn.buffer()
+            for i, arr in enumerate(inputs):
+                self._buf.set_arg(i, memoryview(arr))
+            for i, arr in enumerate(outputs):
+                self._buf.set_res(i, memoryview(arr))
 
     def _constants(self, problem: MpccProblem, box: np.ndarray) -> np.ndarray:
         """Constant data of the condensing function (kept out of its code, see ``_function``)."""
