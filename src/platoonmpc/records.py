@@ -64,4 +64,15 @@ def software_versions() -> dict[str, str | None]:
     return {"platoonmpc": __version__, "python": platform.python_version(),
             "numpy": numpy.__version__, "scipy": scipy.__version__,
             "casadi": casadi.__version__, "scikit-learn": sklearn.__version__,
-            "machine": platform.machine(), "git_commit": commit}
+            "machine": platform.machine(), "blas": _blas(), "git_commit": commit}
+
+
+def _blas() -> str | None:
+    """The BLAS libraries loaded (NumPy's, SciPy's) and the CPU kernels each picked (e.g.
+    ``openblas 0.3.31 SkylakeX``): a fit's last bits depend on them (gp/defaults.py)."""
+    from threadpoolctl import threadpool_info
+
+    info = [i for i in threadpool_info() if i.get("user_api") == "blas"]
+    names = dict.fromkeys(" ".join(str(v) for v in (i.get("internal_api"), i.get("version"),
+                                                   i.get("architecture")) if v) for i in info)
+    return "; ".join(names) or None

@@ -1,12 +1,17 @@
 """The shipped GP: small, loadable, and reproduced by its recorded recipe."""
 
+import os
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from platoonmpc.gp.data import nominal_fingerprint
-from platoonmpc.gp.defaults import (RECIPE_EXCITATION, RECIPE_SEED, RECIPE_TRAIN, build_default,
-                                    collect_default, default_model_path, default_nominal,
-                                    load_default)
+from platoonmpc.gp.defaults import (RECIPE_BLAS_CORETYPE, RECIPE_EXCITATION, RECIPE_SEED,
+                                    RECIPE_TRAIN, collect_default, default_model_path,
+                                    default_nominal, load_default)
 from platoonmpc.gp.files import GPModelError
 from platoonmpc.gp.sparse import SparseGP
 from platoonmpc.gp.train import dataset_digest
@@ -69,10 +74,30 @@ def test_recipe_data_and_posterior_reproduce_the_shipped_model():
                        atol_scale=1e-7)
 
 
+_REBUILD = """
+import sys
+from threadpoolctl import threadpool_info
+from platoonmpc.gp.defaults import build_default
+arch = [i.get("architecture") for i in threadpool_info() if i.get("internal_api") == "openblas"]
+print("ARCH", arch[0] if arch else None)
+build_default().save(sys.argv[1])
+"""
+
+
 @pytest.mark.slow
-def test_recipe_reproduces_the_shipped_model():
-    """Full re-run of collect + train (about a minute): every fitted array."""
-    _assert_same_model(build_default(), load_default(),
+def test_recipe_reproduces_the_shipped_model(tmp_path):
+    """Full re-run of collect + train (about a minute): every fitted array, on the OpenBLAS
+    kernels the shipped file was made with (gp/defaults.py notes: the fit's last bits
+    depend on them), in a child process since OpenBLAS picks its kernels at load time."""
+    if "avx512f" not in Path("/proc/cpuinfo").read_text(errors="replace"):
+        pytest.skip(f"the shipped fit's {RECIPE_BLAS_CORETYPE} kernels need AVX-512")
+    out = tmp_path / "rebuilt.npz"
+    env = dict(os.environ, OPENBLAS_CORETYPE=RECIPE_BLAS_CORETYPE)
+    proc = subprocess.run([sys.executable, "-c", _REBUILD, str(out)], env=env,
+                          capture_output=True, text=True, timeout=1200)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert f"ARCH {RECIPE_BLAS_CORETYPE}" in proc.stdout
+    _assert_same_model(SparseGP.load(out), load_default(),
                        ("z_mean_", "z_scale_", "inducing_", "signal_var_", "lengthscales_",
                         "noise_var_", "alpha_"))
 

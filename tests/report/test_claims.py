@@ -66,6 +66,29 @@ def test_sustained_oscillation_fails_the_stated_factor():
     assert not c.passed and c.measured == pytest.approx(1.0, abs=0.01)
 
 
+def test_a_noise_floor_is_taken_out_by_the_undisturbed_twin():
+    """Sensor noise in every gap (the same realisation in the twin, as with the same
+    seeds) would hide the decay; less the twin's errors the envelope ratio is the
+    noise-free one, and the string's ratio the decaying oscillation's 0.5."""
+    t = np.arange(0, 60, DT)
+    lam = 0.15
+    rng = np.random.default_rng(0)
+    noise = rng.normal(0.0, 0.05, (3, t.size))
+    osc = [oscillation(t, -lam), 0.5 * oscillation(t, -lam), 0.25 * oscillation(t, -lam)]
+    noisy = platoon(t, [o + n for o, n in zip(osc, noise)], v_ref=speed_step(t))
+    twin = platoon(t, list(noise))
+    assert not cl.spacing_oscillation_decays(noisy, D0).passed     # the floor stays
+    c = cl.spacing_oscillation_decays(noisy, D0, twin)
+    clean = cl.spacing_oscillation_decays(platoon(t, osc, v_ref=speed_step(t)), D0)
+    assert c.passed and c.measured == pytest.approx(clean.measured, rel=1e-9)
+    s = cl.string_stable(noisy, twin, D0)
+    assert s.passed and s.measured == pytest.approx(0.5, rel=1e-9)
+    growing = platoon(t, [o * g for o, g in zip(osc, (1.0, 4.0, 16.0))], v_ref=speed_step(t))
+    bad = cl.string_stable(growing, platoon(t, [0 * t] * 3), D0)
+    assert not bad.passed and bad.measured == pytest.approx(2.0, rel=1e-9)
+    assert not cl.string_stable(noisy[:2], twin[:2], D0).passed    # one follower: nothing
+
+
 def test_no_speed_change_or_no_oscillation_fails():
     t = np.arange(0, 60, DT)
     assert not cl.spacing_oscillation_decays(platoon(t, [oscillation(t, -0.1)]), D0).passed

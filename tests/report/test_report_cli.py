@@ -52,7 +52,8 @@ def test_quick_report_writes_page_and_claims(quick):
         assert FIELDS <= set(c), c["id"]
         assert isinstance(c["passed"], bool) and c["paper"] and c["threshold"]
     ids = {c["id"] for c in doc["claims"]}
-    assert {"fig2-spacing-decays", "fig3-lane-change-onset", "fig3-transient-bounded",
+    assert {"fig2-spacing-decays", "fig2-string-stable", "fig3-lane-change-onset",
+            "fig3-transient-bounded",
             "fig3-transient-decays", "fig4-gaps-above-safety", "fig5-collision-free",
             "fig5-overshoot-grows-to-rear", "acc-vs-plf-overshoot", *TIMING} <= ids
     for run in doc["meta"]["runs"].values():

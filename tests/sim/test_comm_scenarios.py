@@ -45,9 +45,11 @@ def test_comm_outage_goes_down_and_back_up_with_a_continuous_gap_reference():
         assert m["regimes_visited"][car] == ["operational", "degraded", "acc", "operational"]
     assert m["final_regime"] == ["operational"] * 5
     # no jump (a 22 m policy change is blended): per step the gap moves by at most the
-    # blend's ṙ_max T_s plus the time-headway feedback h |Δv| of the car's own speed
+    # blend's ṙ_max T_s plus the time-headway feedback h |Δv| of the car's own speed, the
+    # one it acts on: its estimate (true v_x plus the logged estimation error)
     for car in (1, 2, 3, 4):
-        gap, v = res.logs[car]["gap_ref"], res.logs[car]["vx"]
+        lg = res.logs[car]
+        gap, v = lg["gap_ref"], lg["vx"] + lg["est_err_vx_mps"]
         assert np.all(np.abs(np.diff(gap)) <= 2.0 * 0.1 + 1.2 * np.abs(np.diff(v)) + 1e-6)
     assert all(tr["car"] in (3, 4) for tr in m["transitions"])
 

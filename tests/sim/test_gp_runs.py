@@ -23,7 +23,7 @@ def test_gp_off_gives_the_previous_controllers_commands():
     """Reference: the controller before the GP layer (commit 63f6fc6), same run."""
     ref = np.load(DATA / "gp_off_commands.npz")
     run = load_run_config(scenario_file("single-lap")).replace(
-        scenario={"s_start": 700.0, "duration_s": 5.0},
+        scenario={"s_start": 700.0, "duration_s": 5.0, "sensing": None},  # as recorded
         controller={"gp": {"enabled": False, "beta_lane": 9.0, "model": "nowhere.npz"}})
     log, _ = run_single(run, progress=False)
     for key in ("D", "delta", "v_theta"):

@@ -34,15 +34,25 @@ def test_result_does_not_depend_on_the_order_cars_are_computed():
     assert a.logs[3]["heard"][0] == 2  # PLF: leader and predecessor heard from the start
 
 
-def test_two_cars_follower_settles_at_d0():
-    """The follower starts 6 m too far back on a straight road and closes to d0."""
+@pytest.mark.parametrize("sensing", ["ideal", "rtk"])
+def test_two_cars_follower_settles_at_d0(sensing):
+    """The follower starts 6 m too far back on a straight road and closes to d0. Knowing
+    their states the cars settle within 5 cm; on their own RTK sensing (≈ 2 cm of
+    position error each, in both cars' progress) the last 5 s stay within 15 cm and
+    their mean within 3 cm of d0: no offset, only the estimators' noise."""
     run = _short(road="straight", duration_s=30.0, speed={"v0": 20.0, "v1": 20.0, "steps": []},
-                 platoon={"cars": 2, "start_gap_m": 20.0})
+                 platoon={"cars": 2, "start_gap_m": 20.0},
+                 **({"sensing": None} if sensing == "ideal" else {}))
+    assert (run.scenario.sensing is None) == (sensing == "ideal")
     res = simulate(run, progress=False)
     m = run_metrics(res, run)
     gap = res.logs[0]["s"] - res.logs[1]["s"]
     assert gap[0] == pytest.approx(20.0, abs=1e-6)
-    assert abs(gap[-50:] - 14.0).max() < 0.05  # settled: last 5 s
+    last = gap[-50:] - 14.0  # the last 5 s
+    if sensing == "ideal":
+        assert abs(last).max() < 0.05
+    else:
+        assert abs(last).max() < 0.15 and abs(last.mean()) < 0.03
     assert m["collisions"] == 0 and m["min_gap_cog_m"] >= m["d_safe_m"]
     assert m["qp_failures"] == 0 and m["lane_violations"] == 0
 

@@ -53,18 +53,24 @@ def test_preview_continues_the_point_it_is_started_from():
     np.testing.assert_array_equal(v1, v[1:])
 
 
+@pytest.mark.parametrize("sensing", ["ideal", "rtk"])
 @pytest.mark.parametrize("gp", [False, True], ids=["gp-off", "gp-on"])
-def test_leader_follows_the_profile_rate_without_overshoot(gp):
+def test_leader_follows_the_profile_rate_without_overshoot(gp, sensing):
     """single-braking: 30 → 6 m/s at 6 m/s². Without a preview the leader lagged its
     virtual point, braked at the tyres' limit (≈ 9 m/s²) to catch up and undershot 6 m/s
-    by more than 2 m/s; with it the car follows the profile's rate."""
+    by more than 2 m/s; with it the car follows the profile's rate: within 10 % of it
+    knowing its state, within 15 % on its own RTK sensing (the controller acts on an
+    estimated v_x with ≈ 0.02 m/s of noise, so the true deceleration step to step jitters:
+    6.6 m/s² peak, seed 0)."""
     run = load_run_config(scenario_file("single-braking")).replace(
+        scenario={"sensing": None} if sensing == "ideal" else {},
         controller={"gp": {"enabled": gp}})
+    assert (run.scenario.sensing is None) == (sensing == "ideal")
     res = simulate(run, progress=False)
     m = run_metrics(res, run)
     v = res.logs[0]["vx"]
     a = np.diff(v) / run.controller.Ts
-    assert -a.min() <= 6.0 * 1.1                   # brakes at the profile's 6 m/s²
+    assert -a.min() <= 6.0 * (1.1 if sensing == "ideal" else 1.15)  # the profile's 6 m/s²
     assert v[np.argmin(v):].min() >= 6.0 - 0.3     # no undershoot below v1
     assert abs(v[-1] - 6.0) < 0.1
     assert m["qp_failures"] == 0 and m["lane_violations"] == 0

@@ -74,9 +74,14 @@ def add_scenario_options(p, *, positional: bool) -> None:
                    "the NLP solved to convergence (default: the scenario's controller.kind)")
     p.add_argument("--plant", help="the cars' plant: dual_track, nominal, package.module:Class "
                    "or a plugin of the entry-point group platoonmpc.plants")
-    p.add_argument("--sensing", choices=("ideal", "rtk", "standard"),
-                   help="each car's self-sensing: ideal (the true state), rtk (RTK-class "
-                   "GNSS/INS + EKF), standard (uncorrected GNSS + EKF); default: the scenario's")
+    sense = p.add_mutually_exclusive_group()
+    sense.add_argument("--sensing", choices=("ideal", "rtk", "standard"),
+                       help="each car's self-sensing: ideal (the true state), rtk (RTK-class "
+                       "GNSS/INS + EKF), standard (uncorrected GNSS + EKF); default: the scenario's "
+                       "(rtk in every bundled scenario)")
+    sense.add_argument("--ideal-sensing", action="store_const", const="ideal", dest="sensing",
+                       help="the same as --sensing ideal: each controller is handed its car's "
+                       "true state (ablations)")
     p.add_argument("--cars", type=int, help="number of cars in the platoon (1-200)")
     p.add_argument("--topology", choices=[t for t in TOPOLOGIES if t != "custom"],
                    help="V2V graph of the platoon (default: the scenario's, plf)")

@@ -12,6 +12,15 @@ i.e. :func:`build_default` with :data:`RECIPE_SEED`, :data:`RECIPE_EXCITATION` a
 :data:`RECIPE_TRAIN` (the CLI defaults); ``tests/gp/test_defaults.py`` re-runs it and
 compares the result with the shipped file (the dataset by its SHA-256 and the posterior on
 every run; the whole fit, about a minute, under ``pytest -m slow``).
+
+The fit reproduces to the last bits only on the same BLAS kernels: the hyper-parameter
+optimisation amplifies the round-off of OpenBLAS's CPU-specific kernels (OpenBLAS picks
+them at load time: ``threadpoolctl.threadpool_info()``'s ``architecture``). The shipped
+file was made with the ``SkylakeX`` kernels (:data:`RECIPE_BLAS_CORETYPE`); on a CPU whose
+default is another (an AMD EPYC picks ``Haswell``) the same recipe gives a model whose
+length-scales differ by ≈ 1 % and whose mean differs by up to ≈ 0.7 σ of the shipped
+model's posterior, on a bit-identical dataset. ``OPENBLAS_CORETYPE=SkylakeX`` (set before
+NumPy is imported; the CPU needs AVX-512) selects the shipped file's kernels.
 """
 
 from __future__ import annotations
@@ -29,6 +38,8 @@ RECIPE_SEED = 0
 RECIPE_EXCITATION = ExcitationConfig()
 RECIPE_TRAIN = TrainConfig()
 DEFAULT_TS = 0.1  # s, the paper's T_s,MPC
+RECIPE_BLAS_CORETYPE = "SkylakeX"
+"""OpenBLAS kernels (``OPENBLAS_CORETYPE``) of the run that made the shipped file."""
 
 
 def default_nominal() -> NominalModel:

@@ -53,6 +53,19 @@ class NetError(PlatoonMPCError, RuntimeError):
     """A networked run that cannot go on (a process gone, a timeout); names the car."""
 
 
+def catch_up(estimator, u_applied, t: float) -> int:
+    """Bring a car's state estimator to just before a reading at ``t`` [s] that comes
+    later than it expects: a car process that missed ticks of a real-time world (which
+    held the car's last command meanwhile), or that rejoined a running world and first
+    hears of a later step. Each missed step is predicted with ``u_applied`` held (zero
+    before the car's first command); returns the number of steps predicted."""
+    missed = round((t - estimator.t_) / estimator.Ts) - (u_applied is not None)
+    held = [0.0, 0.0] if u_applied is None else u_applied
+    for _ in range(max(missed, 0)):
+        estimator.step(held, None)
+    return max(missed, 0)
+
+
 class CarProcess:
     """Car ``car_id`` of ``run`` on the Zenoh network (see the module notes).
 
@@ -242,6 +255,9 @@ class CarProcess:
         inbox = self.channel.receive(tick.t, self.id)
         if tick.positions:
             positions(self.channel, tick.t, list(tick.positions.values()), list(tick.positions))
+        if self.car.estimator is not None and tick.measurement is not None:
+            # Car has no public accessor of its applied command yet (as for _seq above)
+            catch_up(self.car.estimator, self.car._u_applied, tick.measurement.t)
         out = self.car.step(tick.t, tick.state, inbox, tick.radar, tick.measurement)
         if out.message is not None:
             self._v2v_pub.put(encode_v2v(self.id, self.nonce, tick.k, time.time(), out.message))

@@ -84,7 +84,13 @@ def evaluate(runs: dict) -> list[cl.Claim]:
 
         if (lg := logs("plf-speed-change")) is not None:
             d0 = runs["plf-speed-change" + sfx].run.config.scenario.platoon.d0_m
-            on(cl.spacing_oscillation_decays(lg, d0), "plf-speed-change")
+            twin = logs("plf-speed-change-none")
+            if twin is None:
+                on(cl.spacing_oscillation_decays(lg, d0), "plf-speed-change")
+            else:
+                pair = f"plf-speed-change{sfx} vs plf-speed-change-none{sfx}"
+                out.append(cl.spacing_oscillation_decays(lg, d0, twin).on(pair, tag))
+                out.append(cl.string_stable(lg, twin, d0).on(pair, tag))
         lc, none = logs("plf-lane-change"), logs("plf-lane-change-none")
         if lc is not None and none is not None:
             for fn in (cl.lane_change_onset, cl.lateral_transient_bounded,

@@ -18,7 +18,7 @@ import numpy as np
 from ..sim.outcome import speed_overshoot
 from ..sim.platoon_metrics import count_collisions
 
-__all__ = ["Claim", "spacing_oscillation_decays", "lane_change_onset",
+__all__ = ["Claim", "spacing_oscillation_decays", "string_stable", "lane_change_onset",
            "lateral_transient_bounded", "lateral_transient_decays",
            "gaps_above_safety_while_braking", "collision_free", "overshoot_grows_to_rear",
            "step_within_period", "qp_time_paper", "acc_more_conservative", "PAPER"]
@@ -140,22 +140,30 @@ def _reference_change(logs: Sequence[dict]) -> float | None:
 
 # ---------------------------------------------------------------------- Fig. 2
 def spacing_oscillation_decays(logs: Sequence[dict], d0: float,
+                               baseline: Sequence[dict] | None = None,
                                factor: float = DECAY_FACTOR) -> Claim:
-    """Fig. 2: the followers' spacing-error envelope ``max_i |s_{i−1} − s_i − d0|`` over
-    the run's last third is at most ``factor`` × its peak between the leader's speed
-    change (the first change of its ``v_ref``) and that last third (a growing oscillation
-    gives a ratio above 1)."""
+    """Fig. 2: the followers' spacing-error envelope ``max_i |e_i|`` over the run's last
+    third is at most ``factor`` × its peak between the leader's speed change (the first
+    change of its ``v_ref``) and that last third (a growing oscillation gives a ratio
+    above 1). ``e_i = s_{i−1} − s_i − d0``; with ``baseline`` (the run's undisturbed twin,
+    :func:`platoonmpc.sim.string_stability.undisturbed`) less the twin's ``e_i``, which
+    removes what the road and the cars' sensor noise do to the gaps anyway."""
     t = np.asarray(logs[0]["t"], float)
+    what = ("e_i − e_i(twin without the change, same seeds)" if baseline is not None
+            else "e_i = s_(i−1) − s_i − d0")
     base = dict(id="fig2-spacing-decays", figure="Fig. 2", paper=PAPER["fig2"], unit="-",
                 threshold=f"≤ {factor:g}",
                 claim=f"the spacing oscillation the leader's speed change causes decays: "
-                      f"max |e_i| over the run's last third ≤ {factor:g} × its peak from "
-                      f"the change to there (e_i = s_(i−1) − s_i − d0)")
+                      f"max |e| over the run's last third ≤ {factor:g} × its peak from "
+                      f"the change to there ({what})")
     t_step = _reference_change(logs) if len(logs) > 1 else None
     if t_step is None:
         return Claim(**base, measured=None, passed=False,
                      detail={"why": "no follower, or the leader's speed never changes"})
-    e = np.abs(_gaps(logs) - d0)
+    e = _gaps(logs) - d0
+    if baseline is not None:
+        e = e - (_gaps(baseline) - d0)
+    e = np.abs(e)
     late = t >= t[0] + (1 - LATE_FRACTION) * (t[-1] - t[0]) - 1e-9
     after = (t >= t_step) & ~late
     peak = float(np.max(e[:, after])) if after.any() else 0.0
@@ -169,6 +177,29 @@ def spacing_oscillation_decays(logs: Sequence[dict], d0: float,
                      detail=dict(detail, why="no oscillation after the change"))
     ratio = detail["late_max_m"] / peak
     return Claim(**base, measured=ratio, passed=ratio <= factor, detail=detail)
+
+
+def string_stable(logs: Sequence[dict], baseline: Sequence[dict], d0: float) -> Claim:
+    """Fig. 2, by number (the platoon issue's criterion): the oscillation decays *along
+    the string*, ``max_i ‖e_i‖₂ / ‖e_{i−1}‖₂ ≤ 1`` over the followers, on the errors less
+    those of the undisturbed twin (:mod:`platoonmpc.sim.string_stability`: with each car's
+    sensor noise a floor in every gap, the plain ratio would count how the floors add up)."""
+    from ..sim.string_stability import manoeuvre_response
+
+    base = dict(id="fig2-string-stable", figure="Fig. 2", paper=PAPER["fig2"], unit="-",
+                threshold="≤ 1",
+                claim="the leader's speed change decays along the string: the largest "
+                      "‖e_i − e_i(twin)‖₂ / ‖e_(i−1) − e_(i−1)(twin)‖₂ over the followers "
+                      "(twin: the same run and seeds without the change)")
+    if len(logs) < 3:
+        return Claim(**base, measured=None, passed=False,
+                     detail={"why": "fewer than two followers"})
+    r = manoeuvre_response(logs, baseline, d0)
+    ratio = r["string_stability_ratio_manoeuvre"]
+    detail = {k: r[k] for k in ("string_stability_ratio", "manoeuvre_error_rms_m",
+                                "twin_spacing_error_rms_m", "spacing_error_rms_m")}
+    return Claim(**base, measured=ratio, passed=ratio is not None and ratio <= 1.0,
+                 detail=detail)
 
 
 # ---------------------------------------------------------------------- Fig. 3

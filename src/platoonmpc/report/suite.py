@@ -56,13 +56,18 @@ class RunSpec:
 
 def plan(quick: bool = False) -> list[RunSpec]:
     """The report's runs. Quick: :data:`QUICK_CARS` cars, shorter runs, the GP ablation on
-    Fig. 2 only, a 6 s NMPC comparison."""
+    Fig. 2 (and its undisturbed twin) only, a 6 s NMPC comparison."""
     cars = {"cars": QUICK_CARS} if quick else {}
     dur = (lambda full, short: {"duration_s": short}) if quick else (lambda full, short: {})
     no_lc = {"changes": {"scenario": {"lane_change": None}}}
+    held = {"changes": {"scenario": {"speed": {"v0": 22.0, "v1": 22.0, "steps": []}}}}
     base = [
         RunSpec("plf-speed-change", "plf-speed-change", "Fig. 2: PLF, leader 22 → 15 m/s",
                 {**cars, **dur(60, 30)}),
+        RunSpec("plf-speed-change-none", "plf-speed-change",
+                "Fig. 2's run without the speed change (the same seeds: the road and each "
+                "car's sensor noise alone; sim.string_stability.undisturbed)",
+                {**cars, **dur(60, 30), **held}),
         RunSpec("plf-lane-change", "plf-lane-change", "Fig. 3: PLF, lane change at 37 s",
                 {**cars, **dur(60, 55)}),
         RunSpec("plf-lane-change-none", "plf-lane-change",
@@ -73,7 +78,7 @@ def plan(quick: bool = False) -> list[RunSpec]:
         RunSpec("acc-speed-change", "acc-speed-change",
                 "Fig. 5: ACC (radar + KF), leader 22 → 15 m/s", {**cars, **dur(60, 30)}),
     ]
-    gp_on = base[:1] if quick else base
+    gp_on = base[:2] if quick else base
     specs = base + [RunSpec(s.key + "-gp", s.scenario, s.what + ", GP on",
                             {**s.options, "gp": True}) for s in gp_on]
     specs += [RunSpec(f"plf-speed-change-{t}", "plf-speed-change",

@@ -192,6 +192,28 @@ def _num(x) -> float | None:
     return x if np.isfinite(x) else None
 
 
+def spacing_errors(logs: Sequence[dict], d0: float) -> np.ndarray:
+    """Spacing errors ``e_i = (s_{i-1} - s_i) - d0`` [m], shape (followers, steps): row
+    ``i - 1`` is follower ``i``'s along-path CoG gap to its predecessor minus ``d0``."""
+    S = _stack(logs, "s")
+    return S[:-1] - S[1:] - d0
+
+
+def string_stability_ratio(e: np.ndarray) -> float | None:
+    """The largest ``‖e_i‖₂ / ‖e_{i-1}‖₂`` over followers ``i >= 2`` of errors ``e``
+    (followers × steps, as :func:`spacing_errors`), > 1 meaning amplification down the
+    string; ``None`` with fewer than two followers. A predecessor with RMS error at most
+    1e-9 m has nothing to amplify, so that pair is skipped; ``None`` if every pair is.
+    """
+    e = np.asarray(e, dtype=float)
+    if e.ndim != 2 or e.shape[0] < 2 or e.shape[1] == 0:
+        return None
+    rms = np.sqrt(np.mean(e**2, axis=1))
+    num, den = rms[1:], rms[:-1]  # ‖·‖₂ ratios equal RMS ratios (same sample count)
+    ok = den > _ZERO_RMS_M
+    return _num(np.max(num[ok] / den[ok])) if ok.any() else None
+
+
 def platoon_metrics(logs: Sequence[dict], bodies: Sequence, d0: float, d_safe: float,
                     dt: float, final_window_s: float = 10.0) -> dict:
     """The platoon part of ``metrics.json``: collisions, gaps, spacing errors, TTC.
@@ -229,10 +251,11 @@ def platoon_metrics(logs: Sequence[dict], bodies: Sequence, d0: float, d_safe: f
 
     Notes
     -----
-    ``string_stability_ratio`` is the largest ``‖e_i‖₂ / ‖e_{i-1}‖₂`` over followers
-    ``i >= 2`` (the ℓ2 norms over the run), > 1 meaning amplification down the string;
-    ``None`` with fewer than two followers. A predecessor with RMS error at most 1e-9 m
-    has nothing to amplify, so that pair is skipped; ``None`` if every pair is.
+    ``string_stability_ratio`` is :func:`string_stability_ratio` of the run's spacing
+    errors (the ℓ2 norms over the run). With noisy self-sensing every car adds its own
+    estimation noise to its gap, so the ratio then also measures how those floors add up
+    along the string; :mod:`platoonmpc.sim.string_stability` measures the manoeuvre's
+    propagation alone.
 
     ``min_ttc_s`` is the least ``bumper gap / (ṡ_i - ṡ_{i-1})`` over followers and steps
     with a closing speed above 1e-9 m/s (round-off of ṡ); ṡ by central differences of
@@ -259,18 +282,14 @@ def platoon_metrics(logs: Sequence[dict], bodies: Sequence, d0: float, d_safe: f
         out.update(min_gap_cog_m=_num(gap[f, k]), min_gap_cog_car=int(f + 1),
                    min_gap_cog_t_s=_num(t[k]), min_gap_bumper_m=_num(np.nanmin(bumper)))
 
-    e = gap - d0
+    e = gap - d0  # spacing_errors(logs, d0), from the gap already at hand
     rms = np.sqrt(np.mean(e**2, axis=1))
     out["spacing_error_rms_m"] = [_num(r) for r in rms]
     out["spacing_error_max_m"] = [_num(v) for v in np.max(np.abs(e), axis=1)]
     final = t >= t[-1] - final_window_s - 1e-9
     out["spacing_error_final_max_m"] = _num(np.max(np.abs(e[:, final])))
 
-    if n >= 3:
-        num, den = rms[1:], rms[:-1]  # ‖·‖₂ ratios equal RMS ratios (same sample count)
-        ok = den > _ZERO_RMS_M
-        if ok.any():
-            out["string_stability_ratio"] = _num(np.max(num[ok] / den[ok]))
+    out["string_stability_ratio"] = string_stability_ratio(e)
 
     if S.shape[1] >= 2:
         sdot = np.gradient(S, dt, axis=1)

@@ -236,8 +236,9 @@ class ScenarioConfig(Frozen):
     disturbance: DisturbanceConfig | None = Field(
         None, description="wind, gusts, low-friction patches acting on every dual-track plant")
     sensing: SensorConfig | None = Field(
-        None, description="every car's own sensors (GNSS/INS-like) and state estimator; "
-        "none: ideal sensing, each controller is handed its true state")
+        default_factory=SensorConfig, description="every car's own sensors (GNSS/INS-like) "
+        "and state estimator, feeding its controller (default: RTK-class sensors); null: "
+        "ideal sensing, each controller is handed its true state (ablations)")
     lane_change: LaneChange | None = None
 
     @field_validator("plant")
