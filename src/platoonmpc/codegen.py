@@ -314,6 +314,8 @@ class CompiledCall:
         sizes = [ctypes.c_longlong() for _ in range(4)]
         getattr(lib, f"{name}_work")(*(ctypes.byref(s) for s in sizes))
         self.sz_arg, self.sz_res, self.sz_iw, self.sz_w = (int(s.value) for s in sizes)
+        self._nnz_in = [fn.nnz_in(i) for i in range(fn.n_in())]  # SWIG calls: once
+        self._nnz_out = [fn.nnz_out(i) for i in range(fn.n_out())]
         self._local = threading.local()
 
     def scratch(self) -> tuple[int, int]:
@@ -329,15 +331,15 @@ class CompiledCall:
         """A call without arguments that evaluates the function on ``inputs`` (arrays) into
         ``outputs`` (arrays, each exactly the output's nonzeros), with this thread's
         :meth:`scratch`; raises RuntimeError if the code reports a failure."""
-        fn = self.fn
-        if len(inputs) != fn.n_in() or len(outputs) != fn.n_out():
-            raise ValueError(f"{fn.name()}: {fn.n_in()} inputs and {fn.n_out()} outputs")
+        fn, n_in, n_out = self.fn, self._nnz_in, self._nnz_out
+        if len(inputs) != len(n_in) or len(outputs) != len(n_out):
+            raise ValueError(f"{fn.name()}: {len(n_in)} inputs and {len(n_out)} outputs")
         for i, a in enumerate(inputs):
-            if a.size < fn.nnz_in(i) or a.dtype != np.float64 or not a.flags.c_contiguous:
-                raise ValueError(f"{fn.name()}: input {i} needs {fn.nnz_in(i)} contiguous floats")
+            if a.size < n_in[i] or a.dtype != np.float64 or not a.flags.c_contiguous:
+                raise ValueError(f"{fn.name()}: input {i} needs {n_in[i]} contiguous floats")
         for i, a in enumerate(outputs):
-            if a.size != fn.nnz_out(i) or a.dtype != np.float64 or not a.flags.c_contiguous:
-                raise ValueError(f"{fn.name()}: output {i} needs {fn.nnz_out(i)} contiguous floats")
+            if a.size != n_out[i] or a.dtype != np.float64 or not a.flags.c_contiguous:
+                raise ValueError(f"{fn.name()}: output {i} needs {n_out[i]} contiguous floats")
         arg = (ctypes.c_void_p * max(self.sz_arg, 1))(*[a.ctypes.data for a in inputs])
         res = (ctypes.c_void_p * max(self.sz_res, 1))(*[a.ctypes.data for a in outputs])
         call, scratch, name = self._call, self.scratch, fn.name()

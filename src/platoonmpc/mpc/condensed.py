@@ -335,7 +335,6 @@ class CondensedBuilder:
         box = np.flatnonzero(np.isfinite(problem.xi_lb) | np.isfinite(problem.xi_ub))
         self.qp = CondensedQp(dims, box)
         self.qp.rho1[:], self.qp.rho2[:] = problem.qp.rho1, problem.qp.rho2
-        c = self.qp
         self._K = self._constants(problem, box)
         self._Y = np.zeros((N + 1, problem.stage.n_out))  # stage outputs, column-major
         pat = live_patterns(problem.stage, dims)
@@ -344,22 +343,28 @@ class CondensedBuilder:
         if key not in _COMPILED:  # building and hashing the code takes seconds: once per process
             fn, zero_rows, targets = self._function(problem, box)
             direct = compiled_call(fn)
-            _COMPILED[key] = direct if direct is not None else compiled(fn), zero_rows, targets
-        fn, zero_rows, targets = _COMPILED[key]
-        self.qp.zero_rows[:] = zero_rows
+            nnz = [fn.nnz_out(i) for i in range(fn.n_out())]  # (each a SWIG call: once)
+            _COMPILED[key] = (direct if direct is not None else compiled(fn), zero_rows,
+                              [(name, off, n) for (name, off), n in zip(targets, nnz)])
+        self._key = key
+        self.qp.zero_rows[:] = _COMPILED[key][1]
         # two native calls, linked by the stage-output buffer: the stage map (compiled
         # per model) and the condensing (compiled once per horizon and block pattern)
         self._sbuf, self._stage_eval = problem.stage.fn.buffer()
         self._sbuf.set_arg(0, memoryview(problem.P_rows))
         self._sbuf.set_res(0, memoryview(self._Y))
-        inputs = (self._Y, problem.P_rows, self._K)
-        nnz = fn.fn.nnz_out if hasattr(fn, "bind") else fn.nnz_out
+        self._bind(self.qp)
+
+    def _bind(self, c: CondensedQp) -> None:
+        """The condensing's outputs into the arrays of ``c``."""
+        fn, _, targets = _COMPILED[self._key]
+        inputs = (self._Y, self.problem.P_rows, self._K)
         c.row_len[:] = c.gam_len[:] = 0  # rows never written are zero
         outputs = []
-        for i, (name, off) in enumerate(targets):  # each output into its place, in place
-            outputs.append(getattr(c, name).reshape(-1)[off:off + nnz(i)])
+        for name, off, nnz in targets:  # each output into its place, in place
+            outputs.append(getattr(c, name).reshape(-1)[off:off + nnz])
             if name in ("A", "Gam"):  # structural row lengths (solvers skip the rest)
-                (c.row_len if name == "A" else c.gam_len)[off // c.n] = nnz(i)
+                (c.row_len if name == "A" else c.gam_len)[off // c.n] = nnz
         if hasattr(fn, "bind"):  # the generated C through ctypes, a work vector per thread
             self._cond_eval = fn.bind(list(inputs), outputs)
         else:  # without a C compiler: CasADi's own evaluation (same buffers)
@@ -368,6 +373,25 @@ class CondensedBuilder:
                 self._buf.set_arg(i, memoryview(arr))
             for i, arr in enumerate(outputs):
                 self._buf.set_res(i, memoryview(arr))
+
+    def share(self, other: "CondensedBuilder") -> bool:
+        """Build into ``other``'s QP arrays from now on, if it condenses the same structure
+        with the same soft-row weights (then every array a step writes, and every
+        structural zero it leaves, is the same for both); whether it does.
+
+        Only for builders whose QPs are never needed at the same time: a QP is read by
+        the solve after its build, so two controllers may share when each one's build
+        and solve are done before the other's build (:func:`share_lockstep_buffers`).
+        Nothing else changes: a step writes all the QP it reads.
+        """
+        if other is self or other._key != self._key or not (
+                np.array_equal(other.qp.rho1, self.qp.rho1)
+                and np.array_equal(other.qp.rho2, self.qp.rho2)
+                and np.array_equal(other.qp.box, self.qp.box)):
+            return other is self
+        self.qp = other.qp
+        self._bind(other.qp)
+        return True
 
     def _constants(self, problem: MpccProblem, box: np.ndarray) -> np.ndarray:
         """Constant data of the condensing function (kept out of its code, see ``_function``)."""
@@ -393,3 +417,25 @@ class CondensedBuilder:
         self._stage_eval()
         self._cond_eval()
         return self.qp
+
+
+def share_lockstep_buffers(controllers, group: int) -> int:
+    """Let the controllers at the same position of their groups of ``group`` (the groups
+    of :func:`~platoonmpc.mpc.horizon.run_lockstep`, in this order) build their QPs into
+    one set of arrays (:meth:`CondensedBuilder.share`): a group's phases all end before
+    the next group's begin, so each QP is still read only after its own build. At 100
+    cars the QPs' ≈ 0.35 MB each otherwise leave the caches every step; ``group`` sets
+    stay there. Controllers without a condensing builder are left alone; returns how
+    many now share."""
+    first: dict[int, CondensedBuilder] = {}
+    shared = 0
+    for k, ctrl in enumerate(controllers):
+        b = getattr(ctrl, "condenser", None)
+        if not isinstance(b, CondensedBuilder):
+            continue
+        slot = k % group
+        if slot not in first:
+            first[slot] = b
+        elif b.share(first[slot]):
+            shared += 1
+    return shared
