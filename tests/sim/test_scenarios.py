@@ -58,3 +58,24 @@ def test_bad_scenario_value_names_the_field(tmp_path):
     f.write_text(json.dumps({"scenario": {"name": "x", "speed": {"v0": -3, "v1": 1}}}))
     with pytest.raises(ConfigError, match="v0"):
         load_run_config(f)
+
+
+def test_with_noise_seeds_differ_a_seed_replays_and_the_lap_stays_in_lane():
+    """The realism issue's check: on its own RTK sensing (the default) ``single-lap`` with
+    seeds 1 and 2 differs, seed 1 again is the same bit for bit, and both keep the
+    contouring RMS within 0.15 m with no lane violation."""
+    run = load_run_config(scenario_file("single-lap"))
+    assert run.scenario.sensing is not None
+    ref = load_road(run.scenario.road).lane_reference(run.scenario.lane)
+    logs, metrics = [], []
+    for seed in (1, 2, 1):
+        log, counters = run_single(run.replace(scenario={"seed": seed}), progress=False)
+        logs.append(log)
+        metrics.append(compute_metrics(log, counters, ref, PAPER_CAR, run.controller.limits.mu,
+                                       run.controller.Ts))
+    assert not np.array_equal(logs[0]["X"], logs[1]["X"])
+    for key in ("X", "Y", "D", "delta", "est_err_pos_m"):
+        np.testing.assert_array_equal(logs[0][key], logs[2][key], err_msg=key)
+    for m in metrics[:2]:
+        assert m["contouring_rms_m"] <= 0.15 and m["lane_violations"] == 0
+        assert m["qp_failures"] == 0
