@@ -10,7 +10,8 @@ from scipy import stats
 
 from platoonmpc.errors import ConfigError
 from platoonmpc.mpc.controller import Context, MpccController
-from platoonmpc.mpc.gp_trust import GpTrust, NisWindow, chi2_quantile, nis, nis3, window_bounds
+from platoonmpc.mpc.gp_trust import (DriftTest, GpTrust, NisWindow, chi2_quantile, nis, nis3,
+                                      window_bounds)
 from platoonmpc.mpc.settings import default_config
 from platoonmpc.road.files import load_road
 from platoonmpc.vehicle import PAPER_CAR, NominalModel
@@ -77,11 +78,134 @@ def test_the_test_detects_a_sigma_three_times_too_small():
     assert results[:9] == [None] * 9 and not any(results[9:])
 
 
+# the velocity block of Ā_0 on the runs (single-lap at 22 m/s): v_x ≈ 1, fast lateral modes
+# 0.52 ± 0.18i per step (T_s ∂f/∂y is not small)
+PHI_22 = np.array([[0.9986, -0.0047, -0.0019], [0.0014, 0.4445, -0.8311], [-0.0001, 0.0457, 0.5959]])
+
+
+def _segments(rng, n_seg, L, bias=np.zeros(3), rho=0.0):
+    """Residuals of ``n_seg`` independent runs of ``L`` steps from an estimator whose error
+    e_k ~ N(0, P_k) (AR(1) with correlation ``rho``, stationary P if ``rho`` > 0), a GP
+    whose error is persistent (σ_f,k ⊙ ξ, one ξ ~ N(0, I) per run) plus white Σ_ν, and
+    Φ_k near PHI_22: ε_k = e_k − Φ_k−1 e_k−1 + σ_f,k ⊙ ξ + ν_k + bias. Yields per step
+    (ε, Ā_0 of the step before (6 × 6), P_k−1, P_k, σ_f, Σ_ν), the run's first step last."""
+    nu = NU
+    for _ in range(n_seg):
+        xi = rng.normal(size=3)
+        P = [np.diag(np.square([0.046, 0.034, 0.0013])) @ (np.eye(3) + 0.1 * np.diag(rng.uniform(-1, 1, 3)))]
+        L_P = np.linalg.cholesky(P[0])
+        e_prev = L_P @ rng.normal(size=3)
+        A_prev = np.eye(6)
+        A_prev[3:6, 3:6] = PHI_22 + 0.05 * rng.normal(size=(3, 3))
+        for k in range(L):
+            if rho > 0:
+                P_now = P[-1]
+                e = rho * e_prev + math.sqrt(1 - rho * rho) * (np.linalg.cholesky(P_now) @ rng.normal(size=3))
+            else:
+                P_now = np.diag(np.square([0.046, 0.034, 0.0013]) * rng.uniform(0.5, 1.5, 3))
+                e = np.linalg.cholesky(P_now) @ rng.normal(size=3)
+            sd_f = np.array([0.004, 0.002, 0.001]) * rng.uniform(0.2, 2.0, 3)
+            eps = (e - A_prev[3:6, 3:6] @ e_prev + sd_f * xi
+                   + np.sqrt(nu) * rng.normal(size=3) + bias)
+            yield k, (eps, A_prev.copy(), P[-1], P_now, sd_f, nu)
+            A_prev[3:6, 3:6] = PHI_22 + 0.05 * rng.normal(size=(3, 3))
+            e_prev, P = e, [P_now]
+
+
+NU = np.square([0.008, 2e-5, 7e-6])
+
+
+def _p6(P):
+    out = np.diag(np.square([0.03, 0.03, 0.003, 0.0, 0.0, 0.0]))
+    out[3:6, 3:6] = P
+    return out
+
+
+def _push(test, eps, A, Pp, Pn, sd, nu):
+    """DriftTest.push with the layer's inputs: ε and the probe's Σ_d^GP + Σ_ν, 6 × 6 P."""
+    return test.push((*eps, *(sd * sd + nu)), A, _p6(Pp), _p6(Pn))
+
+
+def _drift_run(rng, n_seg, L, alpha, **kw):
+    """The last step's decision and statistic of each run (the test restarted per run)."""
+    test = DriftTest(20, alpha, min_samples=10, kappa=1.0, var_nu=NU)
+    res, stat = [], []
+    for k, sample in _segments(rng, n_seg, L, **kw):
+        if k == 0:
+            test.push(None, None, None, None)
+        out = _push(test, *sample)
+        if k == L - 1:
+            res.append(out)
+            stat.append(test.stat)
+    return np.array(res, bool), np.array(stat)
+
+
+@pytest.mark.parametrize("alpha", [0.01, 0.05])
+def test_drift_false_alarm_rate_is_alpha(alpha):
+    """Under the claim (estimate errors with the P given, persistent GP errors of σ_f, white
+    Σ_ν; fast lateral modes in Φ), D_kᵀ C_k⁻¹ D_k is χ²_3: the statistic's distribution
+    (Kolmogorov–Smirnov) and the false-alarm rate of one decision against α."""
+    passed, stat = _drift_run(np.random.default_rng(7), 3000, 30, alpha)
+    assert stats.kstest(stat, stats.chi2(3).cdf).pvalue > 1e-3
+    rate, sd = 1 - passed.mean(), math.sqrt(alpha * (1 - alpha) / passed.size)
+    assert abs(rate - alpha) < 4 * sd, rate
+
+
+def test_drift_is_not_overconfident_for_correlated_estimate_errors():
+    """A filter's errors are positively correlated from step to step (ρ = 0.9 here, which
+    C, built for independent errors, does not know): they partly cancel in D, so the
+    false-alarm rate does not exceed α."""
+    passed, _ = _drift_run(np.random.default_rng(8), 1500, 30, 0.05, rho=0.9)
+    assert 1 - passed.mean() < 0.05 + 3 * math.sqrt(0.05 * 0.95 / passed.size)
+
+
+@pytest.mark.parametrize("bias", [(0.03, 0.0, 0.0), (0.0, 0.06, 0.0), (0.0, 0.0, 0.006)])
+def test_drift_detects_a_bias_with_the_noncentral_chi2_power(bias):
+    """A constant one-step bias b adds the mean m = Σ λ^(k−j) Ψ_k←j b to D (the same
+    recursion on b alone); the rate of failing decisions is then the non-central χ²_3
+    tail beyond the bound at mᵀ C⁻¹ m, computed here independently per run."""
+    rng, alpha, L = np.random.default_rng(11), 0.01, 30
+    test = DriftTest(20, alpha, 10, 1.0, NU)
+    bound = chi2_quantile(1 - alpha, 3)
+    fails, power = [], []
+    lam, b = 1 - 1 / 20, np.asarray(bias)
+    for k, (eps, A, Pp, Pn, sd, nu) in _segments(rng, 1500, L, bias=b):
+        if k == 0:
+            test.push(None, None, None, None)
+            m, G, U = b.copy(), np.diag(sd), A[3:6, 3:6] @ Pp @ A[3:6, 3:6].T + np.diag(nu)
+        else:
+            F = A[3:6, 3:6]
+            m, G = lam * F @ m + b, lam * F @ G + np.diag(sd)
+            U = F @ (lam ** 2 * U + (1 - lam) ** 2 * Pp) @ F.T + np.diag(nu)
+        out = _push(test, eps, A, Pp, Pn, sd, nu)
+        if k == L - 1:
+            C = Pn + U + G @ G.T
+            fails.append(not out)
+            power.append(stats.ncx2.sf(bound, 3, m @ np.linalg.solve(C, m)))
+    want = float(np.mean(power))
+    assert want > 0.5                                  # the bias is visible
+    assert abs(np.mean(fails) - want) < 4 * math.sqrt(want * (1 - want) / len(fails)) + 0.01
+
+
+def test_drift_restarts_after_a_gap_and_decides_after_min_samples():
+    nu = np.full(3, 1e-6)
+    test = DriftTest(20, 0.01, 10, 3.0, nu)
+    A, P = np.eye(6), np.eye(6) * 1e-3
+    ev = (0.0, 0.0, 0.0, 2e-6, 2e-6, 2e-6)          # probe variance: σ_f² = Σ_ν = 1e-6
+    out = [test.push(ev, A, P, P) for _ in range(12)]
+    assert out[:9] == [None] * 9 and out[9:] == [True] * 3
+    assert test.push(None, None, None, None) is None and test.n == 0
+    assert math.isnan(test.stat)
+    # after the restart the start estimate's P enters once: D = ε, C = P + Φ P Φᵀ + κ²(Σ_ν + σ_f²)
+    test.push((0.05,) + ev[1:], A, P, P)
+    assert test.stat == pytest.approx(0.05 ** 2 / (2e-3 + 9 * (1e-6 + 1e-6)), rel=1e-9)
+
+
 class _Layer:
-    """The parts of GpLayer the trust test uses (rows0: zero GP linearisation)."""
+    """The parts of GpLayer the trust test uses (rows0: zero GP linearisation, no Σ_ν)."""
 
     def __init__(self):
-        self.mean_enabled, self.var_scale = True, np.ones(3)
+        self.mean_enabled, self.var_scale, self.var_nu = True, np.ones(3), np.zeros(3)
         self.rows0, self.u0_lin = np.zeros(24), np.zeros(2)
         self.probe_u = None
 
@@ -90,8 +214,12 @@ class _Layer:
 
 
 class _Tight:
-    def __init__(self, mu, var):
+    """A layer outcome: the probe's μ and variance, the velocity dynamics Φ (Ā_0's block)."""
+
+    def __init__(self, mu, var, phi=np.eye(3)):
         self.trust_block = list(mu) + list(var) + [0.0] * 9
+        self.A_x = np.eye(6)[None].repeat(1, 0)
+        self.A_x[0, 3:6, 3:6] = phi
 
 
 def _drive(trust, layer, rng, steps, sd, bias, mu=(0.0, 0.0, 0.0)):

@@ -1,4 +1,5 @@
-"""Does the GP still describe this car? A windowed normalised-innovation test (issue 10.7).
+"""Does the GP still describe this car? A windowed normalised-innovation test and an
+open-loop residual test (issue 10.7).
 
 The GP residual model (eqs. 3–5) claims, for each step, a one-step prediction of the
 velocities y = (v_x, v_y, ω) with covariance S (eq. 8 over one step: Σ_d^GP(z̄_0) + Σ_ν,
@@ -49,7 +50,58 @@ difference smaller), make S larger, the test more tolerant: with noise the test 
 see the GP's errors as far as they stand out of the estimator's. (Leave ``gp.initial_std``
 at 0 with an estimator: its propagated part is in the layer's Σ_x,1 and would count
 twice.) Without this, an RTK-sensed platoon distrusts the shipped GP on 589 of 600 steps
-of ``plf-speed-change``, every car.
+of ``plf-speed-change``, every car. With it, and RTK sensing, the estimate dominates S
+(√S ≈ 0.066, 0.046 m/s for v_x, v_y against the GP's σ of 3·10⁻⁴ … 10⁻²) and the NIS test
+has almost no power: on the outside car it fires on 24 of 1026 steps of ``single-lap``,
+never in ``single-speed-change`` or ``single-braking``. Hence the second test:
+
+**Drift: the open-loop residual.** A persistent model error stands out of the noise once
+residuals are accumulated, because successive estimates' errors cancel in a sum of
+residuals: ε_k = e_k − Φ_k−1 e_k−1 + η_k (e the estimate's error, η the GP's one-step
+error, Φ_k = I + T_s ∂f/∂v the velocity block of the GP-corrected one-step map at the
+step's state, the layer's Ā at node 0, ``Tightening.A_x[0]``: no second model
+evaluation). A plain sum telescopes only where Φ ≈ I (v_x); for v_y and ω the lateral
+modes are fast at speed (0.52 ± 0.18i per step at 22 m/s). Filtering the residuals by the
+model's own velocity dynamics does telescope:
+
+    D_k = λ Φ_k−1 D_k−1 + ε_k       (D = ε at the first sample after a gap),
+
+the open-loop prediction error of the velocities with memory W = ``window_s`` / T_s,
+λ = 1 − 1/W (λ = 1 and a restart every W steps: y_b minus the linearised model run open
+loop from y_a). Substituted, D_k = e_k − (1 − λ) Σ_j λ^(k−j−1) Ψ_k←j e_j − (the start
+estimate's error, propagated) + Σ_j λ^(k−j) Ψ_k←j η_j (Ψ: products of the Φs), whose
+covariance under the claims is, recursively,
+
+    C_k = P_k + U_k + G_k G_kᵀ,
+    U_k = Φ_k−1 (λ² U_k−1 + (1 − λ)² P_k−1) Φ_k−1ᵀ + κ_d² Σ_ν,    U = Φ P Φᵀ + κ_d² Σ_ν at a start,
+    G_k = λ Φ_k−1 G_k−1 + κ_d diag(σ_f,k),
+
+with P the estimate's velocity covariance (``state_cov``, or Σ_0), the GP's learnt noise
+Σ_ν white and its posterior σ_f = (Σ_d^GP)^½ at the probe accumulated *coherently* (G):
+the GP's errors at neighbouring regressors are correlated (its posterior covariance
+between them is close to σ σ'), so a GP right about its σ can be off by ≈ σ in the same
+direction on every step of a window. (Summed as independent, the shipped GP's own errors
+on the car it was trained on fire the test with ideal sensing.) The test fails when
+T_k = D_kᵀ C_k⁻¹ D_k > χ²_3(1 − α), decided from ``min_fraction`` · W samples since the
+last gap; one compiled call per step (:func:`drift_step_function`). Estimate errors are
+taken as independent: a filter's are positively correlated from step to step and then
+cancel more in D (tested: no more false alarms than α with ρ = 0.9). With κ_d = 1 and the
+claims true T_k is χ²_3 exactly (tested on synthetic residuals with Φ's fast lateral
+modes: Kolmogorov–Smirnov, false alarms 0.011 at α = 0.01 and 0.051 at 0.05 over 3000
+runs; under a bias the failure rate is the non-central χ²_3 power computed
+independently: 0.988/0.989, 0.773/0.774, 0.708/0.709 for v_x, v_y, ω biases).
+
+κ_d = ``drift_sigma_factor`` = 3: in hard transients the shipped GP's coherent error on
+its own plant exceeds 2 σ_f (braking from 30 m/s into the curve of ``single-braking``:
+an accumulated ω error of 0.017–0.02 rad/s where 2 Σ σ_f says 0.005–0.01). Largest T_k
+on the bundled plant, GP on, over ``single-lap``, ``-speed-change``, ``-braking``,
+``-stop``, the platoons ``plf-speed-change``, ``-emergency-braking``, ``-stop-and-go``
+(every car) and sensor seeds 1–3: 9.0 with RTK sensing (``single-braking``, seed 3),
+2.9 ideal, against the bound 11.3 (with κ_d = 2 it was 18.6); on the outside car it
+reaches 17–37 with RTK sensing. The GP is distrusted when either test fails, and a step
+passes when neither fails and one has decided (docs/gp.md gives the closed-loop figures:
+with RTK sensing the outside car is distrusted on 67 % of ``single-lap``, 39 % of
+``single-speed-change``, 31 % of ``single-braking``; the bundled plant never).
 
 **While distrusted** (``action``):
 
@@ -76,9 +128,13 @@ Each episode is logged once (warning on entry, info on recovery); the controller
 the steps (``counters["gp_distrust_steps"]``, ``counters["gp_distrust_episodes"]``) and
 reports each step's state (``StepResult.timings["gp_distrust"]`` 0/1, ``"gp_nis"`` q̄).
 
-Cost per step: float arithmetic on 3-vectors and a ring buffer with running sums, ≈ 6 µs
-in isolation, 10–25 µs in the closed loop (single-lap, GP on: step median 0.34–0.37 →
-0.37–0.40 ms on the shared 2-core machine); the probe column adds ≈ 3–5 µs to the layer.
+Cost per step: float arithmetic on 3-vectors and a ring buffer with running sums for the
+NIS, one compiled call for the drift test: ≈ 12–13 µs per update in isolation, with or
+without an estimate (before the drift test: 7.4 µs, 13.6 µs with an estimate; its 2 P_vv
+is now added in unrolled floats, ≈ 5 µs less); the probe column adds ≈ 3–5 µs to the
+layer. Closed loop (``single-lap``, RTK sensing, GP on, step median of three interleaved
+runs each on the shared 2-core machine): 0.44–0.47 ms without the drift test, 0.45–0.51 ms
+with it.
 """
 
 from __future__ import annotations
@@ -86,9 +142,11 @@ from __future__ import annotations
 import logging
 import math
 
+import casadi as ca
 import numpy as np
 from scipy.special import gammaincinv
 
+from ..codegen import Buffered, compiled
 from .settings import GpTrustSettings, MpccConfig
 
 log = logging.getLogger(__name__)
@@ -204,6 +262,92 @@ class NisWindow:
         return [v / self.n for v in self._sum[o:o + NY]]
 
 
+def drift_step_function() -> ca.Function:
+    """One step of the open-loop residual recursion (module notes, *Drift*).
+
+    Inputs: the state ``[D (3), G (9), U (9)]`` (G, U column-major); ``[ε (3), Σ_d^GP +
+    Σ_ν at the probe (3)]``; Ā_0 of the step the prediction was made at, and the state
+    covariances P_{k−1}, P_k (6 × 6 each, handed in as row-major NumPy arrays, i.e.
+    transposed here; Φ and P_vv are their velocity blocks); Σ_ν (3); ``[λ, κ_d, restart]``.
+    Outputs: the new state and D_kᵀ C_k⁻¹ D_k.
+    """
+    st = ca.SX.sym("st", 21)
+    D, G, U = st[:3], ca.reshape(st[3:12], 3, 3), ca.reshape(st[12:21], 3, 3)
+    ev, A = ca.SX.sym("ev", 6), ca.SX.sym("A", 6, 6)
+    Pp, Pn = ca.SX.sym("Pp", 6, 6), ca.SX.sym("Pn", 6, 6)
+    vn, c = ca.SX.sym("vn", 3), ca.SX.sym("c", 3)
+    lam, kap, restart = c[0], c[1], c[2]
+    e, sd = ev[:3], ca.sqrt(ca.fmax(ev[3:] - vn, 0.0))          # the GP posterior's σ
+    Phi, keep = A.T[3:6, 3:6], 1 - restart
+    Pa, Pb = Pp.T[3:6, 3:6], Pn.T[3:6, 3:6]
+    D1 = keep * lam * (Phi @ D) + e
+    G1 = keep * lam * (Phi @ G) + kap * ca.diag(sd)
+    M = keep * (lam * lam * U + (1 - lam) ** 2 * Pa) + restart * Pa
+    U1 = Phi @ M @ Phi.T + kap * kap * ca.diag(vn)
+    U1 = 0.5 * (U1 + U1.T)
+    C = Pb + U1 + G1 @ G1.T
+    T = ca.dot(D1, ca.solve(C, D1))
+    return ca.Function("gp_drift_step", [st, ev, A, Pp, Pn, vn, c],
+                       [ca.vertcat(D1, ca.vec(G1), ca.vec(U1)), T], {"cse": True})
+
+
+class DriftTest:
+    """The open-loop residual D_k of the GP's model and its χ² test (module notes, *Drift*).
+
+    Parameters
+    ----------
+    W : int
+        Memory [steps]: forgetting factor λ = 1 − 1/W.
+    alpha : float
+        False-alarm probability of one step's test (the claimed covariances, Gaussian).
+    min_samples : int
+        Fewest samples since the last restart for a decision.
+    kappa : float
+        κ_d ≥ 1: the GP's σ (persistent and white parts) may be off by this factor.
+    var_nu : array (3,)
+        Σ_ν, the white part of the GP's one-step variance [(m/s)², (m/s)², (rad/s)²].
+
+    Attributes
+    ----------
+    stat : float
+        D_kᵀ C_k⁻¹ D_k of the last sample (NaN before the first, or after a gap).
+    n : int
+        Samples since the last restart.
+    bound : float
+        χ²_3(1 − α).
+    """
+
+    def __init__(self, W: int, alpha: float, min_samples: int, kappa: float, var_nu=(0.0,) * NY):
+        self.min_samples = max(1, int(min_samples))
+        self.bound = chi2_quantile(1.0 - alpha, NY)
+        self._fn = Buffered(compiled(drift_step_function()))
+        self._st, self._ev, self._A, self._Pp, self._Pn, vn, self._c = self._fn.inputs
+        vn[:] = var_nu
+        self._c[:] = (1.0 - 1.0 / max(1, int(W)), float(kappa), 1.0)
+        self._out, self._T = self._fn.outputs
+        self.n, self.stat = 0, math.nan
+
+    def push(self, ev, A, P_prev, P_now) -> bool | None:
+        """Add one step's sample, or a gap (``ev`` None: the recursion restarts).
+
+        ``ev`` = (ε (3), Σ_d^GP + Σ_ν at the probe (3)) as floats; ``A`` Ā_0 (6 × 6) and
+        ``P_prev`` the state covariance (6 × 6) of the step the prediction was made at,
+        ``P_now`` this step's. True if the test passes, False if it fails, None if undecided.
+        """
+        if ev is None:
+            self.n, self.stat, self._c[2] = 0, math.nan, 1.0
+            return None
+        self._ev[:], self._A[...], self._Pp[...], self._Pn[...] = ev, A, P_prev, P_now
+        self._fn._eval()
+        self._st[:] = self._out
+        self._c[2] = 0.0
+        self.n += 1
+        self.stat = T = float(self._T[0])
+        if self.n < self.min_samples or not T >= 0.0:   # NaN: C not positive definite
+            return None
+        return T <= self.bound
+
+
 class GpTrust:
     """The trust test of one controller's GP (module notes); it drives its ``GpLayer``.
 
@@ -233,14 +377,17 @@ class GpTrust:
         self.settings, self.layer = ts, layer
         W = max(1, int(round(ts.window_s / cfg.Ts)))
         self.window = NisWindow(W, ts.alpha, math.ceil(ts.min_fraction * W))
+        self.drift = (DriftTest(W, ts.alpha, math.ceil(ts.min_fraction * W), ts.drift_sigma_factor,
+                                layer.var_nu) if ts.drift_test else None)
         self._kappa2 = ts.sigma_factor ** 2
         self._nominal = ts.action == "nominal" and mean_switchable
         self._v_full = -math.inf if cfg.low_speed is None else cfg.low_speed.v_blend[1]
         self._s0 = [float(v) ** 2 for v in cfg.gp.initial_std[3:6]]   # Σ_0 of the velocities
+        self._P0 = np.diag([float(v) ** 2 for v in cfg.gp.initial_std])   # Σ_0 as a 6 × 6 P
         self.trusted, self._passes = True, 0
         self.episodes = self.distrust_steps = 0
         self._since = 0.0
-        self._pred: tuple | None = None    # (ŷ_nom, S without the GP's variance) of next step
+        self._pred: tuple | None = None    # (ŷ_nom, S without the GP's variance, Ā_0, P)
 
     def update(self, t: float, y: np.ndarray, tight, plan_next: np.ndarray | None,
                u: np.ndarray, v_x: float, state_cov: np.ndarray | None = None) -> bool:
@@ -264,7 +411,8 @@ class GpTrust:
             This step's measured v_x [m/s] (no prediction below the GP's band).
         state_cov : ndarray (6, 6), optional
             Covariance of this step's measured state when it is an estimate (module notes,
-            *Estimated state*); None: Σ_0 of ``gp.initial_std``.
+            *Estimated state*); None: Σ_0 of ``gp.initial_std``. Read again at the next
+            call (the drift test's P_k−1): pass a fresh array, not one updated in place.
 
         Returns
         -------
@@ -277,9 +425,10 @@ class GpTrust:
         block = tight.trust_block
         # the sample of the prediction made last step: ε = y − ŷ, the GP's mean and variance
         # at the step taken are this call's probe (block[:6])
-        row, pred = None, self._pred
+        row, pred, drift = None, self._pred, None
+        P = self._P0 if state_cov is None else np.asarray(state_cov, float)
         if pred is not None:
-            (n0, n1, n2), (s0, s1, s2) = pred
+            (n0, n1, n2), (s0, s1, s2), A_prev, P_prev = pred
             y0, y1, y2 = y.tolist()
             S = [[s0[0] + block[3], s0[1], s0[2]], [s1[0], s1[1] + block[4], s1[2]],
                  [s2[0], s2[1], s2[2] + block[5]]]
@@ -290,8 +439,16 @@ class GpTrust:
                 d0, d1, d2 = S[0][0], S[1][1], S[2][2]
                 row = (q, g0 * g0 / d0, g1 * g1 / d1, g2 * g2 / d2,
                        e0 * e0 / d0, e1 * e1 / d1, e2 * e2 / d2)
-        self._predict(block, plan_next, u, v_x, state_cov)   # this step's mode, before it changes
-        self._decide(t, self.window.push(row))
+            if self.drift is not None:
+                drift = self.drift.push((g0, g1, g2, block[3], block[4], block[5]), A_prev,
+                                        P_prev, P)
+        elif self.drift is not None:
+            self.drift.push(None, None, None, None)
+        passed = self.window.push(row)
+        if drift is not None:             # distrust if either test fails
+            passed = drift if passed is None else (passed and drift)
+        self._predict(block, plan_next, u, v_x, tight, P)   # this step's mode, before it changes
+        self._decide(t, passed)
         return distrusted_now
 
     def _decide(self, t: float, passed: bool | None) -> None:
@@ -303,10 +460,13 @@ class GpTrust:
             self.trusted, self._passes, self._since = False, 0, t
             self.episodes += 1
             lay.mean_enabled = not self._nominal
-            log.warning("t=%.2f s: GP distrusted: mean NIS %.3g over %d steps > χ² bound %.3g "
-                        "(κ = %g); %s, variance matched to the innovations", t,
-                        self.window.mean, self.window.n, self.window.bounds[self.window.n - 1],
-                        self.settings.sigma_factor,
+            w, d = self.window, self.drift
+            log.warning("t=%.2f s: GP distrusted: mean NIS %.3g over %d steps (χ² bound %.3g, "
+                        "κ = %g), open-loop residual %.3g (bound %.3g, κ_d = %g); %s, variance "
+                        "matched to the innovations", t, w.mean, w.n,
+                        w.bounds[max(w.n, 1) - 1], self.settings.sigma_factor,
+                        math.nan if d is None else d.stat, math.nan if d is None else d.bound,
+                        self.settings.drift_sigma_factor,
                         "nominal model" if self._nominal else "GP mean kept")
         else:
             self._passes = self._passes + 1 if passed else 0
@@ -319,7 +479,7 @@ class GpTrust:
         top = self.settings.max_inflation
         lay.var_scale[:] = [min(max(r, 1.0), top) for r in self.window.ratios(self._nominal)]
 
-    def _predict(self, block: list, plan_next, u, v_x: float, state_cov=None) -> None:
+    def _predict(self, block: list, plan_next, u, v_x: float, tight, P) -> None:
         """The nominal prediction of the next velocities and the part of S that is not the
         GP's one-step variance; the GP is probed at the step taken (next layer call)."""
         if plan_next is None or not v_x >= self._v_full:
@@ -336,8 +496,10 @@ class GpTrust:
         # next measurement; the GP's variance is the probe's
         b, s0 = block[2 * NY:], self._s0
         S = ((b[0] + s0[0], b[1], b[2]), (b[3], b[4] + s0[1], b[5]), (b[6], b[7], b[8] + s0[2]))
-        if state_cov is not None:   # an estimate: its error now (propagated) and next time
-            P = np.asarray(state_cov, float)[3:6, 3:6]
-            S = tuple(tuple(S[i][j] + 2.0 * float(P[i, j]) for j in range(NY)) for i in range(NY))
+        if P is not self._P0:   # P is an estimate's: its error now (propagated) and next time
+            (a, b, c), (d, e, f), (g, h, i) = [r[3:6] for r in P[3:6].tolist()]
+            (s0, s1, s2), (s3, s4, s5), (s6, s7, s8) = S
+            S = ((s0 + 2.0 * a, s1 + 2.0 * b, s2 + 2.0 * c), (s3 + 2.0 * d, s4 + 2.0 * e, s5 + 2.0 * f),
+                 (s6 + 2.0 * g, s7 + 2.0 * h, s8 + 2.0 * i))
         lay.set_probe(u)
-        self._pred = (y, S)
+        self._pred = (y, S, None if self.drift is None else tight.A_x[0], P)

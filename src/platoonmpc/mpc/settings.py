@@ -84,9 +84,16 @@ class GpTrustSettings(Frozen):
 
     Each step the GP-corrected prediction of (v_x, v_y, ω) made at the previous step is
     compared with the measured state: ε_kᵀ (κ² S_k)⁻¹ ε_k (NIS, with S_k the one-step
-    covariance of eq. (8): Σ_d^GP + Σ_ν, plus Σ_0) is averaged over the last
-    ``window_s`` and tested against the χ² bound of level ``alpha``. While it fails the
-    GP is distrusted (``action``), until the test has passed for a whole window again.
+    covariance of eq. (8): Σ_d^GP + Σ_ν, plus Σ_0 or the estimate's 2 P_vv) is averaged
+    over the last ``window_s`` and tested against the χ² bound of level ``alpha``. With
+    ``drift_test`` the residuals are also filtered by the GP-corrected velocity dynamics
+    (the open-loop residual D_k, memory ``window_s``) and D_kᵀ C_k⁻¹ D_k tested against
+    χ²_3(1 − ``alpha``), the GP's posterior σ counted as a persistent error scaled by
+    ``drift_sigma_factor``: with noisy self-sensing the per-step NIS cannot see a
+    persistent model error, the open-loop residual can (RTK sensing, outside car: 67 / 39 /
+    31 % of the steps of single-lap / -speed-change / -braking distrusted, against 2 / 0 /
+    0 % by the NIS alone; none on the bundled plant). While either fails the GP is
+    distrusted (``action``), until both have passed for a whole window again.
     """
 
     enabled: bool = Field(True, description="run the test (with the GP on)")
@@ -106,6 +113,13 @@ class GpTrustSettings(Frozen):
         'innovations; "inflate" = GP mean kept, variance matched to its own innovations')
     max_inflation: Annotated[float, Field(ge=1, le=1e8)] = Field(
         1e4, description="cap on the variance factor of the matching (per output)")
+    drift_test: bool = Field(
+        True, description="also test the open-loop residual (the one-step residuals "
+        "filtered by the GP-corrected velocity dynamics with memory window_s): a persistent "
+        "model error that the per-step NIS does not see under sensing noise")
+    drift_sigma_factor: Annotated[float, Field(ge=1, le=100)] = Field(
+        3.0, description="κ_d: how far the GP's σ may be off in the open-loop residual "
+        "(its posterior σ accumulated as a persistent error, Σ_ν as white noise)")
 
 
 class GpSettings(Frozen):
