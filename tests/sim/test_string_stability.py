@@ -93,3 +93,31 @@ def test_the_reports_twin_run_is_the_undisturbed_twin(quick):
     for sfx in ("", "-gp"):
         run, twin = specs["plf-speed-change" + sfx].resolve(), specs["plf-speed-change-none" + sfx]
         assert twin.resolve() == undisturbed(run)
+
+
+def test_run_twin_adds_string_stability_to_metrics(tmp_path, capsys):
+    import json
+
+    from platoonmpc.cli import main
+
+    out = tmp_path / "run"
+    assert main(["run", "plf-speed-change", "--cars", "3", "--twin", "--json", "--quiet",
+                 "--no-figures", "--out", str(out)]) == 0
+    printed = json.loads(capsys.readouterr().out)
+    saved = json.loads((out / "metrics.json").read_text())
+    ss = saved["string_stability"]
+    assert printed["string_stability"] == ss
+    assert ss["string_stability_ratio_manoeuvre"] < 1.0
+    assert ss["string_stability_ratio"] == saved["string_stability_ratio"]
+    assert ss["twin"]["speed"]["steps"] == [] and ss["twin"]["seed"] == saved_seed(out)
+    # two cars: one follower, no ratio; exit 2 with the field named, before any run
+    assert main(["run", "plf-lane-change", "--cars", "2", "--twin", "--out",
+                 str(tmp_path / "x")]) == 2
+    assert "scenario.platoon.cars" in capsys.readouterr().err
+    assert not (tmp_path / "x" / "metrics.json").exists()
+
+
+def saved_seed(out):
+    import json
+
+    return json.loads((out / "config.json").read_text())["run"]["scenario"]["seed"]

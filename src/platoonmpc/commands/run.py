@@ -17,6 +17,12 @@ scouting; --connect ENDPOINT joins an existing Zenoh network instead). lockstep 
 in-process results; realtime runs on a 10 Hz wall clock, a car late for its deadline
 holds its last command. metrics.json adds deadline_misses, v2v_latency_ms_median,
 v2v_latency_ms_p99 and net (per car misses, CPU per car process, processes' events).
+
+Every bundled scenario runs with each car on its own RTK-class sensors and state
+estimator; --ideal-sensing (= --sensing ideal) hands each controller its true state
+instead. --twin also runs the platoon's undisturbed twin (the same configuration and seeds
+without the leader's manoeuvre) and adds string_stability to metrics.json: the manoeuvre's
+string-stability ratio through the sensor noise (sim/string_stability.py).
 """
 
 from __future__ import annotations
@@ -51,6 +57,9 @@ def register(subparsers) -> None:
     p.add_argument("--json", action="store_true", help="print metrics.json to stdout")
     p.add_argument("--quiet", action="store_true", help="no progress output")
     p.add_argument("--no-figures", action="store_true", help="skip the figures")
+    p.add_argument("--twin", action="store_true",
+                   help="also run the undisturbed twin (same seeds, no manoeuvre) and add "
+                   "string_stability (the manoeuvre's ratio through the noise) to metrics.json")
     p.set_defaults(func=main)
 
 
@@ -128,7 +137,14 @@ def main(args) -> int:
 
     if (args.connect or args.run_id) and not args.net:
         raise ConfigError("--connect and --run-id need --net lockstep|realtime")
+    if args.twin and args.net:
+        raise ConfigError("--twin runs in-process only (without --net)")
     run = resolve(args)
+    twin = None
+    if args.twin:
+        from ..sim.string_stability import undisturbed
+
+        twin = undisturbed(run)   # a clear error before the run, not after it
     name = run.scenario.name
     out = Path(args.out) if args.out else Path("runs") / f"{name}-{time.strftime('%Y%m%d-%H%M%S')}"
     check_output_dir(out, force=args.force)
@@ -149,7 +165,26 @@ def main(args) -> int:
     except KeyboardInterrupt:
         print("platoonmpc: interrupted before the first step; nothing written", file=sys.stderr)
         return EXIT_CODE
+    twin_stopped = False
+    if twin is not None and not result.interrupted:
+        from ..sim.string_stability import manoeuvre_response
+
+        try:
+            base = execute(twin, progress=LineProgress(name + " (twin)", run.controller.Ts)
+                           if progress else False)
+        except KeyboardInterrupt:
+            base = None
+        twin_stopped = base is None or base.interrupted
+        if not twin_stopped:
+            ss = manoeuvre_response(result.result.logs, base.result.logs,
+                                    run.scenario.platoon.d0_m)
+            result.metrics["string_stability"] = dict(ss, twin=twin.scenario.model_dump(
+                mode="json"))
     result.save(out, figures=not args.no_figures and not result.interrupted, force=args.force)
+    if twin_stopped:
+        print(f"platoonmpc: interrupted during the twin run; wrote the run without "
+              f"string_stability -> {out}", file=sys.stderr)
+        return EXIT_CODE
     metrics = result.metrics
     if args.json:
         print(json.dumps(metrics, indent=2))
