@@ -85,31 +85,30 @@ PHI_22 = np.array([[0.9986, -0.0047, -0.0019], [0.0014, 0.4445, -0.8311], [-0.00
 
 def _segments(rng, n_seg, L, bias=np.zeros(3), rho=0.0):
     """Residuals of ``n_seg`` independent runs of ``L`` steps from an estimator whose error
-    e_k ~ N(0, P_k) (AR(1) with correlation ``rho``, stationary P if ``rho`` > 0), a GP
-    whose error is persistent (σ_f,k ⊙ ξ, one ξ ~ N(0, I) per run) plus white Σ_ν, and
-    Φ_k near PHI_22: ε_k = e_k − Φ_k−1 e_k−1 + σ_f,k ⊙ ξ + ν_k + bias. Yields per step
-    (ε, Ā_0 of the step before (6 × 6), P_k−1, P_k, σ_f, Σ_ν), the run's first step last."""
-    nu = NU
+    e_k ~ N(0, P_k) (independent; or AR(1) with correlation ``rho`` and a stationary P), a
+    GP whose error is persistent (σ_f,k ⊙ ξ, one ξ ~ N(0, I) per run) plus white Σ_ν, and
+    Φ_k near PHI_22: ε_k = e_k − Φ_k−1 e_k−1 + σ_f,k ⊙ ξ + ν_k + bias. Yields (k, (ε,
+    Ā_0 of the step before (6 × 6), P_k−1, P_k, σ_f, Σ_ν)) for k = 0 … L − 1 of each run."""
+    var_e = np.square([0.046, 0.034, 0.0013])              # RTK-class estimate (v_x, v_y, ω)
     for _ in range(n_seg):
         xi = rng.normal(size=3)
-        P = [np.diag(np.square([0.046, 0.034, 0.0013])) @ (np.eye(3) + 0.1 * np.diag(rng.uniform(-1, 1, 3)))]
-        L_P = np.linalg.cholesky(P[0])
-        e_prev = L_P @ rng.normal(size=3)
+        P_prev = np.diag(var_e * rng.uniform(0.5, 1.5, 3))
+        e_prev = np.linalg.cholesky(P_prev) @ rng.normal(size=3)
         A_prev = np.eye(6)
         A_prev[3:6, 3:6] = PHI_22 + 0.05 * rng.normal(size=(3, 3))
         for k in range(L):
             if rho > 0:
-                P_now = P[-1]
+                P_now = P_prev
                 e = rho * e_prev + math.sqrt(1 - rho * rho) * (np.linalg.cholesky(P_now) @ rng.normal(size=3))
             else:
-                P_now = np.diag(np.square([0.046, 0.034, 0.0013]) * rng.uniform(0.5, 1.5, 3))
+                P_now = np.diag(var_e * rng.uniform(0.5, 1.5, 3))
                 e = np.linalg.cholesky(P_now) @ rng.normal(size=3)
             sd_f = np.array([0.004, 0.002, 0.001]) * rng.uniform(0.2, 2.0, 3)
             eps = (e - A_prev[3:6, 3:6] @ e_prev + sd_f * xi
-                   + np.sqrt(nu) * rng.normal(size=3) + bias)
-            yield k, (eps, A_prev.copy(), P[-1], P_now, sd_f, nu)
+                   + np.sqrt(NU) * rng.normal(size=3) + bias)
+            yield k, (eps, A_prev.copy(), P_prev, P_now, sd_f, NU)
             A_prev[3:6, 3:6] = PHI_22 + 0.05 * rng.normal(size=(3, 3))
-            e_prev, P = e, [P_now]
+            e_prev, P_prev = e, P_now
 
 
 NU = np.square([0.008, 2e-5, 7e-6])

@@ -52,10 +52,11 @@ def test_quiet_on_the_bundled_plant_other_sensor_seeds_and_platoons(scenario, se
     _assert_quiet_and_safe(*_run(scenario, sensing, seed=seed))
 
 
-def test_a_quiet_test_changes_nothing():
+@pytest.mark.parametrize("sensing", ["ideal", "rtk"])
+def test_a_quiet_test_changes_nothing(sensing):
     """While the GP is trusted the controller is the one without the test, bit for bit."""
     base = load_run_config(scenario_file("single-braking")).replace(
-        scenario={"duration_s": 14.0, "sensing": SENSING["rtk"]})
+        scenario={"duration_s": 14.0, "sensing": SENSING[sensing]})
     logs = [run_single(base.replace(controller={"gp": {"enabled": True, "trust": {"enabled": on}}}),
                        progress=False)[0] for on in (True, False)]
     for key in ("D", "delta", "v_theta", "X", "Y"):

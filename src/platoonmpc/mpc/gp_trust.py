@@ -87,9 +87,9 @@ last gap; one compiled call per step (:func:`drift_step_function`). Estimate err
 taken as independent: a filter's are positively correlated from step to step and then
 cancel more in D (tested: no more false alarms than α with ρ = 0.9). With κ_d = 1 and the
 claims true T_k is χ²_3 exactly (tested on synthetic residuals with Φ's fast lateral
-modes: Kolmogorov–Smirnov, false alarms 0.011 at α = 0.01 and 0.051 at 0.05 over 3000
+modes: Kolmogorov–Smirnov, false alarms 0.010 at α = 0.01 and 0.051 at 0.05 over 3000
 runs; under a bias the failure rate is the non-central χ²_3 power computed
-independently: 0.988/0.989, 0.773/0.774, 0.708/0.709 for v_x, v_y, ω biases).
+independently: 0.988/0.989, 0.771/0.774, 0.709/0.709 for v_x, v_y, ω biases).
 
 κ_d = ``drift_sigma_factor`` = 3: in hard transients the shipped GP's coherent error on
 its own plant exceeds 2 σ_f (braking from 30 m/s into the curve of ``single-braking``:
