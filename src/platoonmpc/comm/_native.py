@@ -73,11 +73,17 @@ def plan_extremes(xy: np.ndarray, dt: float) -> tuple[float, float] | None:
     lib = _LIB[0] if _LIB else _load()
     if lib is None:
         return None
+    n = xy.shape[0]
     try:
-        out, ptr = _OUT.buf
+        out, ptr, plans = _OUT.buf
     except AttributeError:
         out = np.zeros(2)
-        ptr = out.ctypes.data
-        _OUT.buf = out, ptr
-    lib.pmpc_plan_extremes(xy.ctypes.data, xy.shape[0], dt, ptr)
+        ptr, plans = out.ctypes.data, {}
+        _OUT.buf = out, ptr, plans
+    got = plans.get(n)
+    if got is None:  # the plan copied into a buffer of known address: ``xy.ctypes`` per
+        buf = np.zeros((n, 2))  # call costs ~1 µs, the copy ~0.1 µs
+        got = plans[n] = buf, buf.ctypes.data
+    got[0][...] = xy
+    lib.pmpc_plan_extremes(got[1], n, dt, ptr)
     return float(out[0]), float(out[1])

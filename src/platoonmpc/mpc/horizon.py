@@ -393,7 +393,7 @@ class RecedingHorizonController:
     def _admissible(self, u: np.ndarray) -> bool:
         """Finite and inside the input box (to round-off)."""
         p, eps = self.params, 1e-6
-        D, delta, v_theta = (float(v) for v in u)
+        D, delta, v_theta = u.tolist()  # Python floats of the same values
         return (math.isfinite(D + delta + v_theta) and p.D_min - eps <= D <= p.D_max + eps
                 and abs(delta) <= p.delta_max + eps)
 

@@ -392,9 +392,9 @@ class Car:
                 p = self._prediction(t, j, msg)
                 why = None
                 if j == self.predecessor and self._track_fresh():
-                    s_t, sig_t = self.kf.predict_horizon(1, self.Ts)
+                    s_t, sig_t = self.kf.predict_now()
                     why = self.checker.check_radar(float(p.s[0]), float(p.sigma_s[0]),
-                                                   float(s_t[0]), float(sig_t[0]))
+                                                   s_t, sig_t)
                 if why is None:
                     self.checker.remember(msg)
                     self._latest[j] = msg
