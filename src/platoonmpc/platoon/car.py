@@ -54,11 +54,6 @@ __all__ = ["Car", "CarStep", "Spoof"]
 
 TRACK_MAX_AGE_S = 0.5  # outside ACC, a radar track coasting longer than this is not used
 
-try:  # np.interp's compiled core for float arrays (np.interp adds only argument checks)
-    from numpy._core.multiarray import interp as _interp
-except ImportError:  # pragma: no cover - another NumPy layout
-    _interp = np.interp
-
 
 @dataclass(frozen=True)
 class Spoof:
@@ -176,8 +171,7 @@ class Car:
         self.spoof = spoof
         cfg = controller.cfg
         self.Ts, self.N, self.beta = cfg.Ts, cfg.N, cfg.limits.beta
-        self._horizon_steps = np.arange(self.N + 1)
-        self._horizon = self._horizon_steps * self.Ts
+        self._horizon = np.arange(self.N + 1) * self.Ts
         self._zero_cov = np.zeros((self.N + 1, 2, 2))  # the broadcast's without the GP
         self._zero_cov.setflags(write=False)
         self._needed = set(self.listens) | ({predecessor} if predecessor is not None else set())
@@ -413,14 +407,13 @@ class Car:
         return out
 
     def _prediction(self, t: float, j: int, msg: V2VMessage) -> NeighbourPrediction:
-        guess = None
-        if j in self._pred:  # the previous reconstruction at the message's node times
+        if j in self._pred:  # warm: the previous reconstruction at the message's node times
             t_prev, prev = self._pred[j]
-            m = msg.xy.shape[0]
-            steps = self._horizon_steps if m == self.N + 1 else np.arange(m)
-            guess = _interp(msg.t_send + msg.dt * steps, t_prev + self._horizon, prev.s)
-        p = SHARED.reconstruct(msg, self.reference, t, self.Ts, self.N + 1, guess,
-                               self.tail_std)
+            p = SHARED.reconstruct_after(msg, self.reference, t, self.Ts, self.N + 1, t_prev,
+                                         prev, self.tail_std)
+        else:
+            p = SHARED.reconstruct(msg, self.reference, t, self.Ts, self.N + 1, None,
+                                   self.tail_std)
         self._pred[j] = (t, p)
         return p
 

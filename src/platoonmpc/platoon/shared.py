@@ -27,6 +27,25 @@ from .neighbour import NeighbourPrediction, reconstruct
 
 __all__ = ["SharedWork", "SHARED"]
 
+try:  # np.interp's compiled core for float arrays (np.interp adds only argument checks)
+    from numpy._core.multiarray import interp as _interp
+except ImportError:  # pragma: no cover - another NumPy layout
+    _interp = np.interp
+
+_HORIZONS: dict = {}  # (n_nodes, Ts) -> read-only (node numbers, node times [s])
+
+
+def _horizon(n: int, Ts: float):
+    """A receiver's node numbers ``0 … n − 1`` and node times ``i·Ts`` (kept)."""
+    got = _HORIZONS.get((n, Ts))
+    if got is None:
+        steps = np.arange(n)
+        got = (steps, steps * Ts)
+        for a in got:
+            a.setflags(write=False)
+        _HORIZONS[(n, Ts)] = got
+    return got
+
 
 class _Memo:
     """A bounded dictionary; ``put`` drops the oldest half of the entries when full."""
@@ -64,6 +83,7 @@ class SharedWork:
         self._decoded = _Memo(size)
         self._checked = _Memo(size)
         self._rebuilt = _Memo(size)
+        self._after = _Memo(size)
 
     def decode(self, payload) -> V2VMessage:
         """:meth:`V2VMessage.from_bytes` of ``payload`` (the same object for equal bytes).
@@ -109,9 +129,30 @@ class SharedWork:
         self._rebuilt.put(key, (msg, reference, p))
         return p
 
+    def reconstruct_after(self, msg: V2VMessage, reference, t_now: float, Ts: float,
+                          n_nodes: int, t_prev: float, prev: NeighbourPrediction,
+                          tail_speed_std_mps: float) -> NeighbourPrediction:
+        """:meth:`reconstruct` warm-started from ``prev``, the previous reconstruction of
+        the sender (made at ``t_prev`` [s] on ``n_nodes`` nodes ``Ts`` apart): the guess
+        is ``prev.s`` interpolated at the message's node times. Receivers that share
+        ``prev`` (every follower of a PLF platoon has the leader's from here) get the
+        result without re-forming the same guess."""
+        key = (id(msg), id(reference), float(t_now), float(Ts), int(n_nodes), id(prev),
+               float(t_prev), float(tail_speed_std_mps))
+        hit = self._after.get(key)
+        if hit is not None and hit[0] is msg and hit[1] is reference and hit[2] is prev:
+            return hit[3]
+        m = msg.xy.shape[0]
+        horizon = _horizon(int(n_nodes), float(Ts))
+        steps = horizon[0] if m == int(n_nodes) else np.arange(m)
+        guess = _interp(msg.t_send + msg.dt * steps, float(t_prev) + horizon[1], prev.s)
+        p = self.reconstruct(msg, reference, t_now, Ts, n_nodes, guess, tail_speed_std_mps)
+        self._after.put(key, (msg, reference, prev, p))
+        return p
+
     def clear(self) -> None:
         """Forget everything."""
-        for memo in (self._decoded, self._checked, self._rebuilt):
+        for memo in (self._decoded, self._checked, self._rebuilt, self._after):
             memo.clear()
 
 
