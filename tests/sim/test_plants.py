@@ -23,6 +23,22 @@ def test_a_plant_named_by_module_and_class_drives_a_platoon():
     assert isinstance(p, outside_plant.SoftCar)
 
 
+@pytest.mark.parametrize("scenario", ["single-cruise", "single-speed-change", "single-braking",
+                                      "single-stop"])
+def test_the_outside_car_drives_every_single_car_scenario_on_its_own_sensing(scenario):
+    """The realism issue: a car the controller's model and GP do not know (brakes 20 %
+    weaker, tyres 30 % softer) drives every single-car scenario on its RTK sensing, GP
+    off, with no QP failure, lane or friction violation (GP on:
+    tests/mpc/test_gp_trust_loops.py, where the GP trust test fires on it)."""
+    run = load_run_config(scenario_file(scenario)).replace(
+        scenario={"plant": "outside_plant:SoftCar"})
+    assert run.scenario.sensing is not None and not run.controller.gp.enabled
+    res = simulate(run, progress=False)
+    m = run_metrics(res, run)
+    assert m["qp_failures"] == 0 and m["lane_violations"] == 0
+    assert m["friction_violations"] == 0 and m["nan_commands"] == 0
+
+
 def test_unknown_or_broken_plants_name_the_field(tmp_path):
     base = json.loads(scenario_file("single-lap").read_text())
     for bad, match in (("nowhere_module:Car", "cannot import"), ("outside_plant:Nope", "no 'Nope'"),
