@@ -345,20 +345,13 @@ class PredecessorEstimator:
         return s, np.sqrt(var)
 
     def predict_now(self) -> tuple[float, float]:
-        """``predict_horizon(1, Ts)``'s one node (now) as floats: the same operations on
-        ``τ = 0`` without the arrays (a radar check needs node 0 only)."""
+        """``predict_horizon(1, Ts)``'s one node (now, τ = 0) as floats: the track's
+        progress and the σ of its variance (every τ-term of the prediction vanishes
+        there, the braking preview's too; a radar check needs node 0 only)."""
         if not self.initialised:
             raise RuntimeError("no predecessor track: no radar return yet")
-        t1 = 0.0
-        s = self._s + self._v * t1
-        a = self.decel_ + self.cfg.decel_deadband_mps2
-        if self.cfg.braking_preview and a < 0.0 and self._v > 0.0:
-            tb = min(self._v / -a, self.cfg.decel_hold_s)
-            tt = tb if tb < t1 or tb != tb else t1  # np.minimum(t1, tb)
-            v_end = self._v + a * tb
-            s = self._s + self._v * tt + 0.5 * a * tt * tt + v_end * (t1 - tt)
-        var = self._a + 2.0 * self._b * t1 + self._c * (t1 * t1) + self._q * (t1 ** 3 / 3.0)
-        return s, math.sqrt(var) if var >= 0.0 else math.nan
+        var = self._a
+        return float(self._s), math.sqrt(var) if var >= 0.0 else math.nan
 
     # ------------------------------------------------------------------ internals
     def _start(self, t: float, ys: float, yv: float) -> None:

@@ -16,7 +16,7 @@ from typing import Sequence
 import numpy as np
 
 from ..sim.outcome import speed_overshoot
-from ..sim.platoon_metrics import count_collisions
+from ..sim.platoon_metrics import count_collisions, spacing_errors
 
 __all__ = ["Claim", "spacing_oscillation_decays", "string_stable", "lane_change_onset",
            "lateral_transient_bounded", "lateral_transient_decays",
@@ -160,9 +160,9 @@ def spacing_oscillation_decays(logs: Sequence[dict], d0: float,
     if t_step is None:
         return Claim(**base, measured=None, passed=False,
                      detail={"why": "no follower, or the leader's speed never changes"})
-    e = _gaps(logs) - d0
+    e = spacing_errors(logs, d0)
     if baseline is not None:
-        e = e - (_gaps(baseline) - d0)
+        e = e - spacing_errors(baseline, d0)
     e = np.abs(e)
     late = t >= t[0] + (1 - LATE_FRACTION) * (t[-1] - t[0]) - 1e-9
     after = (t >= t_step) & ~late

@@ -296,7 +296,8 @@ def _simulate(run: RunConfig, *, progress, controllers, plants, channel, order,
 def _long_lived():
     """The objects that exist now (the cars, controllers, plants, log tables) left out of
     the garbage collector's full collections while the loop runs (:func:`gc.freeze`; put
-    back when it ends, also when the process had frozen some itself). A full collection
+    back when it ends, unless the process had frozen objects of its own before: the
+    collector cannot unfreeze only ours, so they then stay frozen with them). A full collection
     visits every object it tracks: with 100 cars that cost ≈ 15 µs per car and step
     (sampled), ≈ 2.5 % of the loop and growing with the platoon, for objects that live
     as long as the run. Nothing else changes: they are never garbage while it runs."""
