@@ -192,8 +192,10 @@ class Radar:
             ``None`` when no car is in view and in path, or on a missed detection.
         """
         self.calls += 1
-        noise = self._draw()
-        hit = self.true_return(ego, targets)
+        return self._noisy(self._draw(), self.true_return(ego, targets))
+
+    def _noisy(self, noise: list[float], hit: RadarReturn | None) -> RadarReturn | None:
+        """``hit`` (a true return or None) with this call's ``noise`` (:meth:`_draw`)."""
         if hit is None:
             return None
         if noise[0] < self.cfg.dropout_prob:
@@ -217,7 +219,6 @@ class Radar:
         c, s = math.cos(phi), math.sin(phi)
         mx = self.mount_x_m
         xs, ys = X + c * mx, Y + s * mx
-        kappa = om / max(vx, self.cfg.course_min_speed_mps)
         reach = self._reach
         ahead = []   # (lower bound of the range, order, target in the sensor frame)
         for k, tgt in enumerate(targets):
@@ -232,6 +233,17 @@ class Radar:
                 continue
             ahead.append((lower, k, (xc, yc, pt, vxt, vyt, omt, hl, hw)))
         ahead.sort()
+        return self._nearest(ahead, phi, vx, vy, om)
+
+    def _nearest(self, ahead, phi: float, vx: float, vy: float,
+                 om: float) -> RadarReturn | None:
+        """The noise-free return of the nearest in-path car among the candidates ``ahead``
+        of an ego at heading ``phi`` with ``vx, vy, om``: an iterable of ``(lower bound
+        of its range, order, (x, y, φ, v_x, v_y, ω, half length, half width))``, position
+        in the sensor frame, holding every car that may be in view, sorted by the bound
+        (then the order); it is read only up to the first bound past the nearest return."""
+        kappa = om / max(vx, self.cfg.course_min_speed_mps)
+        mx = self.mount_x_m
         best: tuple[float, int, float, float, tuple] | None = None
         for lower, k, (xc, yc, pt, vxt, vyt, omt, hl, hw) in ahead:
             # the bound is of the exact distance; 1e-9 relative covers its rounding
@@ -285,6 +297,102 @@ class Radar:
         return row
 
 
+# Slack [m] of the array form of true_return's rejections (its hypot may differ from
+# math.hypot in the last place): it keeps a few more candidates, never fewer.
+_SCENE_SLACK_M = 1e-6
+
+
+def scene_returns(radars: Sequence["Radar | None"], states: Sequence[Pose],
+                  bodies: Sequence[tuple[float, float]]) -> list[RadarReturn | None]:
+    """Every car's :meth:`Radar.measure` on one true scene.
+
+    Parameters
+    ----------
+    radars : sequence of Radar or None
+        Car ``i``'s radar (None: a car without one, e.g. the leader).
+    states : sequence of 6-vectors
+        Every car's true state ``[X, Y, φ, v_x, v_y, ω]``.
+    bodies : sequence of (length [m], width [m])
+        Every car's body rectangle.
+
+    Returns
+    -------
+    list
+        Car ``i``'s return (None without a radar, nothing in view, or a dropout): what
+        ``radars[i].measure(states[i], [Target(states[j], *bodies[j]) for j ≠ i])``
+        returns, draw for draw. From :data:`SCENE_ARRAY_MIN_CARS` cars on, the first
+        stage of :meth:`Radar.true_return` runs as array operations over all pairs
+        (:func:`_scene_returns_arrays`): a radar of 150 m in a long platoon with a car
+        every 15 m has ≈ 20 cars around it, and the loop's Python iterations cost ≈ 2 µs
+        each, so its cost per car would grow with the platoon; below, that call itself
+        (fewer array operations than cars are cheaper as a loop).
+    """
+    n = len(states)
+    if n >= SCENE_ARRAY_MIN_CARS:
+        return _scene_returns_arrays(radars, states, bodies)
+    poses = [[float(v) for v in st] for st in states]
+    targets = [Target(p, b[0], b[1]) for p, b in zip(poses, bodies)]
+    return [None if r is None else r.measure(poses[i], targets[:i] + targets[i + 1:])
+            for i, r in enumerate(radars)]
+
+
+SCENE_ARRAY_MIN_CARS = 9
+"""From this many cars on, :func:`scene_returns` uses array operations (measured: the
+same cost per car at 8 cars, 9 against 18 µs at 20, 9 against 26 at 30)."""
+
+
+def _scene_returns_arrays(radars, states, bodies) -> list[RadarReturn | None]:
+    """:func:`scene_returns` with the first stage of :meth:`Radar.true_return`, each car's
+    position in each sensor's frame and the rejection of cars entirely behind the sensor
+    or beyond its reach, as array operations over all pairs: the same floating-point
+    operations for the positions it passes on, the rejection with
+    :data:`_SCENE_SLACK_M` of slack (a superset of the loop's candidates, which the
+    selection rejects as the loop would), the candidates in the loop's order, each built
+    only when the selection reads it."""
+    n = len(states)
+    out: list[RadarReturn | None] = [None] * n
+    ids = [i for i, r in enumerate(radars) if r is not None]
+    if not ids:
+        return out
+    poses = [[float(v) for v in st] for st in states]
+    P = np.array(poses)
+    half = 0.5 * np.asarray(bodies, dtype=float).reshape(n, 2)
+    hl, hw = half[:, 0].tolist(), half[:, 1].tolist()
+    rb = np.hypot(half[:, 0], half[:, 1])
+    c = np.array([math.cos(poses[i][2]) for i in ids])
+    s = np.array([math.sin(poses[i][2]) for i in ids])
+    mx = np.array([radars[i].mount_x_m for i in ids])
+    xs = P[ids, 0] + c * mx   # the sensor, as true_return: X + c·mx
+    ys = P[ids, 1] + s * mx
+    dx = P[None, :, 0] - xs[:, None]
+    dy = P[None, :, 1] - ys[:, None]
+    xc = c[:, None] * dx + s[:, None] * dy   # as true_return: c·dx + s·dy, (−s)·dx + c·dy
+    yc = (-s)[:, None] * dx + c[:, None] * dy
+    lower = np.hypot(xc, yc) - rb[None, :]
+    reach = np.array([radars[i]._reach for i in ids])
+    keep = (xc + rb[None, :] > -_SCENE_SLACK_M) & (lower <= reach[:, None] + _SCENE_SLACK_M)
+    keep[np.arange(len(ids)), ids] = False   # not itself
+    lower[~keep] = math.inf
+    # each row's candidates by their bound, ties by car (a stable sort): true_return's order
+    order = np.argsort(lower, axis=1, kind="stable").tolist()
+    lower, xc, yc = lower.tolist(), xc.tolist(), yc.tolist()
+
+    def candidates(row):
+        lo, x, y = lower[row], xc[row], yc[row]
+        for j in order[row]:
+            if lo[j] == math.inf:
+                return
+            yield lo[j], j, (x[j], y[j], *poses[j][2:], hl[j], hw[j])
+
+    for row, i in enumerate(ids):
+        r = radars[i]
+        r.calls += 1
+        noise = r._draw()
+        _, _, phi, vx, vy, om = poses[i]
+        out[i] = r._noisy(noise, r._nearest(candidates(row), phi, vx, vy, om))
+    return out
+
+
 def _nearest_in_fov(xc: float, yc: float, ct: float, st: float, hl: float, hw: float,
                     cones) -> tuple[float, float, float] | None:
     """``(distance, x, y)`` of the nearest point of a body inside the field of view.
@@ -332,4 +440,4 @@ def _ray_entry(qx: float, qy: float, dx: float, dy: float, hl: float, hw: float)
     return lo
 
 
-__all__ = ["Pose", "Radar", "RadarConfig", "RadarReturn", "Target"]
+__all__ = ["Pose", "Radar", "RadarConfig", "RadarReturn", "Target", "scene_returns", "SCENE_ARRAY_MIN_CARS"]

@@ -36,7 +36,7 @@ from ..mpc.controller import MpccController
 from ..mpc.condensed import share_lockstep_buffers
 from ..mpc.horizon import LOCKSTEP_GROUP, run_lockstep
 from ..mpc.nmpc import NmpcController
-from ..estimation.radar import Radar, Target
+from ..estimation.radar import Radar, scene_returns
 from ..estimation.sensors import Sensors
 from ..estimation.state import StateEstimator
 from ..interrupt import Interrupted, step_boundary
@@ -505,23 +505,9 @@ def lane_change_reference(run: RunConfig, road, s_start: float):
 
 
 def radar_returns(radars, states, vehicles) -> list:
-    """Each follower's radar on the true scene: the cars within the radar's reach are its
-    candidate targets (``vehicles``: each car's body)."""
-    if all(r is None for r in radars):
-        return [None] * len(radars)
-    xy = np.array([st[:2] for st in states])
-    poses = [list(map(float, st)) for st in states]  # floats: what the radar computes in
-    dist = np.hypot(xy[None, :, 0] - xy[:, None, 0], xy[None, :, 1] - xy[:, None, 1])
-    out = []
-    for i, r in enumerate(radars):
-        if r is None:
-            out.append(None)
-            continue
-        near = np.flatnonzero(dist[i] < r.cfg.range_max_m + 30.0).tolist()
-        targets = [Target(poses[j], vehicles[j].length_m, vehicles[j].width_m)
-                   for j in near if j != i]
-        out.append(r.measure(poses[i], targets))
-    return out
+    """Each follower's radar on the true scene (``vehicles``: each car's body;
+    :func:`~platoonmpc.estimation.radar.scene_returns`)."""
+    return scene_returns(radars, states, [(v.length_m, v.width_m) for v in vehicles])
 
 
 def positions(channel, t: float, states, cars=None) -> None:
