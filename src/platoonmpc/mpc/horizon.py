@@ -46,6 +46,7 @@ convergence (:class:`~platoonmpc.mpc.nmpc.NmpcController`, one phase).
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 import time
@@ -102,6 +103,24 @@ def run_lockstep(phases: list, group: int = LOCKSTEP_GROUP) -> list:
                     out[i] = done.value
             live = more
     return out
+
+
+def _step_function(params: VehicleParams, Ts: float, n_sub: int, residual: Residual | None,
+                   low):
+    """The shift's compiled augmented map (:func:`~.model.augmented_step`); without a
+    residual kept per process for each configuration (:func:`_compiled_step`)."""
+    if residual is not None:
+        return compiled(augmented_step(params, Ts, n_sub, residual, low))
+    return _compiled_step(params, Ts, n_sub, low)
+
+
+@functools.lru_cache(maxsize=32)
+def _compiled_step(params: VehicleParams, Ts: float, n_sub: int, low):
+    """``compiled(augmented_step(params, Ts, n_sub, None, low))``, built once per process
+    for each (frozen, hashable) configuration and shared (an immutable CasADi function;
+    each controller calls it through its own buffers): building and hashing its code took
+    ≈ 25 ms per controller."""
+    return compiled(augmented_step(params, Ts, n_sub, None, low))
 
 
 @dataclass
@@ -240,13 +259,12 @@ class RecedingHorizonController:
             if gp_mean_in_model and residual is None:
                 residual = gp.mean_expr
         self.residual = residual
-        self._g = Buffered(compiled(augmented_step(params, cfg.Ts, cfg.n_sub, residual,
-                                                   cfg.low_speed)))
+        self._g = Buffered(_step_function(params, cfg.Ts, cfg.n_sub, residual, cfg.low_speed))
         # eq. (1)'s cheaper code where the low-speed model is eq. (1) (stage.cruise_speed):
         # the shift's tail state 3.8 → 3.2 µs
         self._g_cruise, self._v_cruise = self._g, math.inf
         if cfg.low_speed is not None:
-            self._g_cruise = Buffered(compiled(augmented_step(params, cfg.Ts, cfg.n_sub, residual)))
+            self._g_cruise = Buffered(_step_function(params, cfg.Ts, cfg.n_sub, residual, None))
             self._v_cruise = cruise_speed(cfg)
         self._lagged = residual_kind(residual) == "lagged"  # g also takes u_prev
         lim = cfg.limits

@@ -64,6 +64,8 @@ also callable in batch on NumPy arrays (columns = samples) through ``Function.ma
 
 from __future__ import annotations
 
+import functools
+
 import casadi as ca
 import numpy as np
 from pydantic import Field, model_validator
@@ -184,6 +186,26 @@ def rk4_expr(rhs, x, u, dt: float, n_sub: int):
     return x
 
 
+@functools.lru_cache(maxsize=32)
+def _model_functions(params: VehicleParams, Ts: float, n_sub: int,
+                     low_speed: LowSpeedModel | None) -> tuple[ca.Function, ...]:
+    """:class:`NominalModel`'s ``f_cont, f_disc, f_disc_jac, f_cont_jac``, built once per
+    process for each (frozen, hashable) configuration: CasADi functions are immutable, so
+    the cars of a platoon and the runs of a campaign worker that build the same model
+    share them (building them, Jacobians included, took ≈ 0.1 s per car)."""
+    x = ca.SX.sym("x", NX)
+    u = ca.SX.sym("u", NU)
+    fc = dynamics_expr(params, x, u, low_speed)
+    f_cont = ca.Function("f_cont", [x, u], [fc], ["x", "u"], ["xdot"])
+    xn = rk4_expr(lambda a, b: dynamics_expr(params, a, b, low_speed), x, u, Ts, n_sub)
+    f_disc = ca.Function("f_disc", [x, u], [xn], ["x", "u"], ["x_next"])
+    f_disc_jac = ca.Function("f_disc_jac", [x, u], [xn, ca.jacobian(xn, x), ca.jacobian(xn, u)],
+                             ["x", "u"], ["x_next", "A", "B"])
+    f_cont_jac = ca.Function("f_cont_jac", [x, u], [fc, ca.jacobian(fc, x), ca.jacobian(fc, u)],
+                             ["x", "u"], ["xdot", "A", "B"])
+    return f_cont, f_disc, f_disc_jac, f_cont_jac
+
+
 class NominalModel:
     """The controller's prediction model of one car (eq. 1), continuous and discrete.
 
@@ -209,22 +231,9 @@ class NominalModel:
         self.Ts = float(Ts)
         self.n_sub = int(n_sub)
         self.low_speed = low_speed
-        x = ca.SX.sym("x", NX)
-        u = ca.SX.sym("u", NU)
-        fc = dynamics_expr(params, x, u, low_speed)
-        self.f_cont = ca.Function("f_cont", [x, u], [fc], ["x", "u"], ["xdot"])
-        xn = rk4_expr(lambda a, b: dynamics_expr(params, a, b, low_speed), x, u, self.Ts,
-                      self.n_sub)
-        self.f_disc = ca.Function("f_disc", [x, u], [xn], ["x", "u"], ["x_next"])
-        self.f_disc_jac = ca.Function(
-            "f_disc_jac", [x, u], [xn, ca.jacobian(xn, x), ca.jacobian(xn, u)],
-            ["x", "u"], ["x_next", "A", "B"],
-        )
+        self.f_cont, self.f_disc, self.f_disc_jac, self.f_cont_jac = _model_functions(
+            params, self.Ts, self.n_sub, low_speed)
         self._maps: dict[int, ca.Function] = {}
-        self.f_cont_jac = ca.Function(
-            "f_cont_jac", [x, u], [fc, ca.jacobian(fc, x), ca.jacobian(fc, u)],
-            ["x", "u"], ["xdot", "A", "B"],
-        )
 
     # -- NumPy conveniences -------------------------------------------------------------
     def xdot(self, x, u) -> np.ndarray:
