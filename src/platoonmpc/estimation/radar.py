@@ -374,15 +374,16 @@ def _scene_returns_arrays(radars, states, bodies) -> list[RadarReturn | None]:
     keep[np.arange(len(ids)), ids] = False   # not itself
     lower[~keep] = math.inf
     # each row's candidates by their bound, ties by car (a stable sort): true_return's order
-    order = np.argsort(lower, axis=1, kind="stable").tolist()
-    lower, xc, yc = lower.tolist(), xc.tolist(), yc.tolist()
+    counts = keep.sum(axis=1)
+    order = np.argsort(lower, axis=1, kind="stable")[:, :max(int(counts.max()), 1)]
+    lower, xc, yc = (np.take_along_axis(a, order, axis=1).tolist() for a in (lower, xc, yc))
+    order, counts = order.tolist(), counts.tolist()
 
     def candidates(row):
-        lo, x, y = lower[row], xc[row], yc[row]
-        for j in order[row]:
-            if lo[j] == math.inf:
-                return
-            yield lo[j], j, (x[j], y[j], *poses[j][2:], hl[j], hw[j])
+        lo, x, y, js = lower[row], xc[row], yc[row], order[row]
+        for m in range(counts[row]):
+            j = js[m]
+            yield lo[m], j, (x[m], y[m], *poses[j][2:], hl[j], hw[j])
 
     for row, i in enumerate(ids):
         r = radars[i]
