@@ -19,7 +19,8 @@ def register(subparsers) -> None:
     p.add_argument("--json", action="store_true", help="print the results as JSON")
     p.add_argument("--quick", action="store_true", help="only the first 3 s of each scenario (smoke test)")
     p.add_argument("--repeat", type=_repeat, default=1, metavar="N",
-                   help="run each RTI closed loop N times (1-20) and pool the steps (default 1)")
+                   help="run each RTI closed loop N times (1-20) and pool the steps; with --platoon, "
+                   "every row N times in interleaved rounds, each row the median run (default 1)")
     p.add_argument("--platoon", action="store_true",
                    help="time the platoon loop for 5, 10, 20, 50, 100 cars (one process pinned "
                    "to one core); JSON key 'platoon'")
@@ -67,7 +68,8 @@ def _bench(args) -> int:
         if any(not 1 <= n <= 200 for n in cars):
             raise ConfigError(f"--cars must be in 1..200, got {list(cars)}")
         core = pin_to_one_core()
-        res = run_bench_platoon(cars, quick=args.quick, gp=args.gp, sensing=args.sensing)
+        res = run_bench_platoon(cars, quick=args.quick, gp=args.gp, sensing=args.sensing,
+                                repeat=args.repeat)
         res["core"] = core
         print(json.dumps(res, indent=2) if args.json else format_platoon(res))
         return 0

@@ -75,30 +75,60 @@ def bench_platoon_row(cars: int, duration_s: float, gp: bool = False,
 
 
 def run_bench_platoon(cars=CARS, quick: bool = False, duration_s: float = 60.0,
-                      gp: bool = False, sensing: bool = False) -> dict:
-    """Rows for each N in ``cars`` (``quick``: 3 s of simulated time each)."""
+                      gp: bool = False, sensing: bool = False, repeat: int = 1) -> dict:
+    """Rows for each N in ``cars`` (``quick``: 3 s of simulated time each).
+
+    ``repeat`` > 1 runs every row that many times, interleaved (all sizes once, then
+    again), so that a shared host's drift falls on every size alike: each row is then the
+    run with the median real-time factor, with every run's factor in
+    ``realtime_factor_runs`` and the best in ``realtime_factor_best``; the cost per car and
+    step relative to the first size is taken within each round (``per_car_cost_vs_first``
+    and ``per_car_cpu_vs_first`` the medians over the rounds, each round's in ``…_runs``).
+    """
+    if not 1 <= int(repeat) <= 20:
+        raise ValueError(f"repeat must be in 1..20, got {repeat!r}")
     dur = QUICK_DURATION_S if quick else duration_s
-    rows = [bench_platoon_row(n, dur, gp, sensing) for n in cars]
-    base = rows[0]["loop_ms_per_car_step"]
-    base_cpu = rows[0]["loop_cpu_ms_per_car_step"]
-    for r in rows:
-        r["per_car_cost_vs_first"] = r["loop_ms_per_car_step"] / base
-        r["per_car_cpu_vs_first"] = r["loop_cpu_ms_per_car_step"] / base_cpu
-    return {"platoon": rows, "scenario": SCENARIO, "duration_s": dur,
-            "note": f"{SCENARIO}, {dur:g} s simulated per row, one process; first "
-                    f"{WARMUP_STEPS} steps of each car dropped from the step statistics"}
+    rounds = [[bench_platoon_row(n, dur, gp, sensing) for n in cars] for _ in range(int(repeat))]
+    for rows in rounds:
+        base, base_cpu = rows[0]["loop_ms_per_car_step"], rows[0]["loop_cpu_ms_per_car_step"]
+        for r in rows:
+            r["per_car_cost_vs_first"] = r["loop_ms_per_car_step"] / base
+            r["per_car_cpu_vs_first"] = r["loop_cpu_ms_per_car_step"] / base_cpu
+    rows = []
+    for k in range(len(cars)):
+        runs = sorted((rnd[k] for rnd in rounds), key=lambda r: r["realtime_factor"])
+        row = dict(runs[(len(runs) - 1) // 2])  # the median run (the lower one of two)
+        if repeat > 1:
+            row["realtime_factor_runs"] = [rnd[k]["realtime_factor"] for rnd in rounds]
+            row["realtime_factor_best"] = runs[-1]["realtime_factor"]
+            for key in ("per_car_cost_vs_first", "per_car_cpu_vs_first"):
+                vals = [rnd[k][key] for rnd in rounds]
+                row[f"{key}_runs"] = vals
+                row[key] = float(np.median(vals))
+        rows.append(row)
+    note = (f"{SCENARIO}, {dur:g} s simulated per row, one process; first {WARMUP_STEPS} "
+            "steps of each car dropped from the step statistics")
+    if repeat > 1:
+        note += (f"; {repeat} interleaved rounds: each row the median run, the ratios to "
+                 "the first size the medians of the rounds'")
+    return {"platoon": rows, "scenario": SCENARIO, "duration_s": dur, "repeat": int(repeat),
+            "note": note}
 
 
 def format_platoon(res: dict) -> str:
-    """Plain-text table of :func:`run_bench_platoon`."""
-    lines = [f"{'cars':>5s} {'RT factor':>10s} {'RT (CPU)':>9s} {'step med':>9s} {'step p99':>9s} "
+    """Plain-text table of :func:`run_bench_platoon` (with rounds, the best run's factor
+    too)."""
+    best = res.get("repeat", 1) > 1
+    lines = [f"{'cars':>5s} {'RT factor':>10s} " + (f"{'RT best':>8s} " if best else "")
+             + f"{'RT (CPU)':>9s} {'step med':>9s} {'step p99':>9s} "
              f"{'follow med':>10s} {'follow p99':>10s} {'loop ms/car-step':>17s} "
              f"{'CPU ms/car-step':>16s} {'vs first':>8s}"]
     for r in res["platoon"]:
         f_med = r["following_step_ms_median"]
         f_p99 = r["following_step_ms_p99"]
         lines.append(f"{r['cars']:5d} {r['realtime_factor']:10.1f} "
-                     f"{r['realtime_factor_cpu']:9.1f} {r['step_ms_median']:9.3f} "
+                     + (f"{r['realtime_factor_best']:8.1f} " if best else "")
+                     + f"{r['realtime_factor_cpu']:9.1f} {r['step_ms_median']:9.3f} "
                      f"{r['step_ms_p99']:9.3f} {f_med or float('nan'):10.3f} "
                      f"{f_p99 or float('nan'):10.3f} {r['loop_ms_per_car_step']:17.3f} "
                      f"{r['loop_cpu_ms_per_car_step']:16.3f} {r['per_car_cpu_vs_first']:8.2f}")
