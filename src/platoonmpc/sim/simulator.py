@@ -232,8 +232,11 @@ def _simulate(run: RunConfig, *, progress, controllers, plants, channel, order,
     if sorted(order) != list(range(n)):
         raise ValueError(f"order must be a permutation of 0..{n - 1}, got {order}")
     # cars in the same place of their lockstep groups share their QP arrays (the loop
-    # below runs one group's phases to their end before the next group's)
-    share_lockstep_buffers([cars[i].controller for i in order], LOCKSTEP_GROUP)
+    # below runs one group's phases to their end before the next group's); only the
+    # controllers built here: a caller's own would go on sharing after the run, and two
+    # of them then stepped at once (in threads) would build into the same arrays
+    if controllers is None:
+        share_lockstep_buffers([cars[i].controller for i in order], LOCKSTEP_GROUP)
     channel = channel if channel is not None else make_channel(run.scenario.v2v, run.scenario.seed)
     graph = world.graph
     positions(channel, -Ts, world.states())
