@@ -38,7 +38,11 @@ same number of draws at every call whatever the scene, so a run is reproducible 
 noise of step k does not depend on what was in view before.
 
 One call costs a few microseconds per car in the scene (pure float arithmetic: for the
-handful of cars of a platoon it is faster than NumPy's per-call overhead).
+handful of cars of a platoon it is faster than NumPy's per-call overhead). The world
+measures every car's radar on the same scene with :func:`scene_returns`, which from
+:data:`SCENE_ARRAY_MIN_CARS` cars on finds the cars around each sensor with array
+operations over all pairs, so that a long platoon's cost per car does not grow with the
+cars within a radar's reach (the same returns, draw for draw).
 """
 
 from __future__ import annotations
