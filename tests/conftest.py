@@ -2,6 +2,35 @@
 
 import signal
 
+import pytest
+
+# ---------------------------------------------------------------- xdist scheduling
+# pyproject's addopts run the suite on 2 processes (pytest-xdist, ``--dist loadgroup``).
+# Every test module is one work unit (its module-scoped fixtures are made once, on one
+# worker); modules whose tests share closed-loop runs (``simulate_once`` below) are one
+# unit together. Units start heaviest first (longest processing time first), so that the
+# two workers finish together instead of one waiting for a late minute-long test.
+SHARED_UNITS = {
+    "tests/sim/test_plf_scenarios.py": "bundled-plf-runs",
+    "tests/mpc/test_gp_trust_loops.py": "bundled-plf-runs",
+    "tests/sim/test_comm_scenarios.py": "bundled-plf-runs",
+}
+HEAVIEST_FIRST = (  # serial seconds on the 2-core machine, measured with --durations
+    "tests/gp/test_defaults.py",            # 65: the shipped GP's full rebuild
+    "bundled-plf-runs",                     # 110: 5-car bundled scenarios in closed loop
+    "tests/test_cli_first_use.py",          # 65: command-line subprocesses
+    "tests/report/test_report_cli.py",      # 62: report --quick
+    "tests/test_cli_interrupt.py",          # 38: real SIGINTs to the command line
+    "tests/campaign/test_campaign_run.py",  # 36: smoke campaign on a LocalCluster
+    "tests/api/test_api.py",                # 35: README example, examples/quickstart.py
+    "tests/net/test_faults.py",             # 28: 12 s real time over Zenoh
+    "tests/net/test_lockstep.py",           # 24
+    "tests/campaign/test_campaign_retry.py",  # 20
+    "tests/mpc/test_gp_trust.py",           # 17
+    "tests/viz/test_platoon_figures.py",    # 15
+    "tests/mpc/test_nmpc.py",               # 15
+)
+
 
 def pytest_configure(config):
     """Tests of Ctrl-C send SIGINT to this process and expect Python's own handler. A
@@ -10,3 +39,44 @@ def pytest_configure(config):
     default handler, as in a terminal."""
     if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
         signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
+def pytest_collection_modifyitems(config, items):
+    """On pytest-xdist workers: each module (or shared unit) one ``xdist_group``, the
+    heaviest first. A plain run (``-p no:xdist``, ``-n 0``) keeps pytest's own order."""
+    if not hasattr(config, "workerinput"):
+        return
+    rank = {unit: i for i, unit in enumerate(HEAVIEST_FIRST)}
+
+    def unit(item):
+        path = item.nodeid.split("::", 1)[0]
+        return SHARED_UNITS.get(path, path)
+
+    for item in items:
+        item.add_marker(pytest.mark.xdist_group(unit(item)))
+    items.sort(key=lambda item: rank.get(unit(item), len(rank)))  # stable
+
+
+# ---------------------------------------------------------------- shared closed loops
+@pytest.fixture(scope="session")
+def simulate_once():
+    """``simulate(run, progress=False)``, run once per session and full configuration
+    (keyed on ``run.model_dump_json()``: a run is deterministic in its configuration,
+    which holds every seed). For tests that assert on the same bundled run; the
+    result's log arrays are read-only, so that no test can change another's data."""
+    from platoonmpc.sim.simulator import simulate
+
+    cache = {}
+
+    def run(cfg):
+        key = cfg.model_dump_json()
+        if key not in cache:
+            res = simulate(cfg, progress=False)
+            for log in res.logs:
+                for arr in log.values():
+                    if hasattr(arr, "flags"):
+                        arr.flags.writeable = False
+            cache[key] = res
+        return cache[key]
+
+    return run

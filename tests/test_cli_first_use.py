@@ -148,15 +148,28 @@ def test_gp_collect_duration_zero_means_run_data_only(tmp_path):
     assert (tmp_path / "d").is_file()
 
 
-def test_help_has_no_rst_markup_and_every_gp_train_option_is_explained():
+def _help(capsys, *cmd) -> str:
+    """``platoonmpc CMD --help`` through the CLI's entry point in this process (argparse's
+    text and exit 0; nothing in it depends on the process boundary), at the width a
+    subprocess with a pipe for stdout gets: $COLUMNS, else 80."""
+    from platoonmpc.cli import main
+
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as exc:
+        main([*cmd, "--help"])
+    assert exc.value.code == 0
+    return capsys.readouterr().out
+
+
+def test_help_has_no_rst_markup_and_every_gp_train_option_is_explained(capsys, monkeypatch):
+    monkeypatch.setenv("COLUMNS", os.environ.get("COLUMNS", "80"))
     for cmd in (["run"], ["bench"], ["gp"], ["gp", "train"], ["gp", "collect"]):
-        proc = cli(*cmd, "--help")
-        assert proc.returncode == 0
-        assert "``" not in proc.stdout and ":func:" not in proc.stdout, cmd
-    text = " ".join(cli("gp", "train", "--help").stdout.split())
+        out = _help(capsys, *cmd)
+        assert "``" not in out and ":func:" not in out, cmd
+    text = " ".join(_help(capsys, "gp", "train").split())
     assert "--method {fitc,dtc} sparse approximation" in text
     assert "--seed SEED seed of the hyper-parameter subset" in text
-    assert "0 for none" in " ".join(cli("gp", "collect", "--help").stdout.split())
+    assert "0 for none" in " ".join(_help(capsys, "gp", "collect").split())
 
 
 # ------------------------------------------------------------------ item 8: first run, progress

@@ -18,13 +18,13 @@ SIM_TESTS = Path(__file__).parent.parent / "sim"
 SENSING = {"ideal": None, "rtk": SensorConfig().model_dump(mode="json")}
 
 
-def _run(scenario, sensing, plant=None, seed=0, **gp):
+def _run(scenario, sensing, plant=None, seed=0, sim=None, **gp):
     sc = {"sensing": SENSING[sensing], "seed": seed}
     if plant is not None:
         sc["plant"] = plant
     run = load_run_config(scenario_file(scenario)).replace(
         scenario=sc, controller={"gp": dict({"enabled": True}, **gp)})
-    res = simulate(run, progress=False)
+    res = simulate(run, progress=False) if sim is None else sim(run)
     return res, run_metrics(res, run)
 
 
@@ -48,8 +48,11 @@ def test_quiet_on_the_bundled_plant(scenario, sensing):
     *[(s, "rtk", seed) for s in ("single-lap", "single-braking") for seed in (1, 2, 3)],
     *[(s, sensing, 0) for s in ("plf-speed-change", "plf-emergency-braking", "plf-stop-and-go")
       for sensing in ("ideal", "rtk")]])
-def test_quiet_on_the_bundled_plant_other_sensor_seeds_and_platoons(scenario, sensing, seed):
-    _assert_quiet_and_safe(*_run(scenario, sensing, seed=seed))
+def test_quiet_on_the_bundled_plant_other_sensor_seeds_and_platoons(scenario, sensing, seed,
+                                                                    simulate_once):
+    # the platoons' runs are tests/sim/test_plf_scenarios.py's GP-on runs (RTK: the
+    # bundled sensing; ideal: the string-stability run knowing the states), made once
+    _assert_quiet_and_safe(*_run(scenario, sensing, seed=seed, sim=simulate_once))
 
 
 @pytest.mark.parametrize("sensing", ["ideal", "rtk"])

@@ -28,9 +28,10 @@ def _safe(m):
     assert m["min_gap_cog_m"] >= m["d_safe_m"]
 
 
-def test_acc_is_collision_free_with_a_larger_overshoot_toward_the_rear():
+def test_acc_is_collision_free_with_a_larger_overshoot_toward_the_rear(simulate_once):
     _, acc = _run("acc-speed-change")
-    _, plf = _run("plf-speed-change")
+    run = load_run_config(scenario_file("plf-speed-change"))  # test_plf_scenarios' GP-off run
+    plf = run_metrics(simulate_once(run), run)
     _safe(acc)
     over = acc["speed_overshoot_mps"]
     assert over[-1] > over[0] and over[2] > over[0] and over[-1] > 2 * over[0]

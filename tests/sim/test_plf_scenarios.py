@@ -23,10 +23,10 @@ SCENARIOS = ("plf-speed-change", "plf-lane-change", "plf-emergency-braking", "pl
 
 @pytest.mark.parametrize("gp", [False, True], ids=["gp-off", "gp-on"])
 @pytest.mark.parametrize("name", SCENARIOS)
-def test_plf_scenario_is_safe_and_settles(name, gp):
+def test_plf_scenario_is_safe_and_settles(name, gp, simulate_once):
     run = load_run_config(scenario_file(name)).replace(controller={"gp": {"enabled": gp}})
     assert run.scenario.sensing is not None  # the bundled default: RTK sensing
-    res = simulate(run, progress=False)
+    res = simulate_once(run)  # GP on: also tests/mpc/test_gp_trust_loops.py's run
     m = run_metrics(res, run)
     assert m["cars"] == 5
     assert m["collisions"] == 0
@@ -46,11 +46,11 @@ def test_plf_scenario_is_safe_and_settles(name, gp):
 
 
 @pytest.mark.parametrize("gp", [False, True], ids=["gp-off", "gp-on"])
-def test_plf_speed_change_is_string_stable_knowing_the_states(gp):
+def test_plf_speed_change_is_string_stable_knowing_the_states(gp, simulate_once):
     """With ideal sensing the plain ratio ‖e_i‖/‖e_{i−1}‖ measures the manoeuvre alone."""
     run = load_run_config(scenario_file("plf-speed-change")).replace(
         scenario={"sensing": None}, controller={"gp": {"enabled": gp}})
-    res = simulate(run, progress=False)
+    res = simulate_once(run)
     m = run_metrics(res, run)
     assert m["collisions"] == 0 and m["qp_failures"] == 0 and m["lane_violations"] == 0
     assert m["string_stability_ratio"] <= 1.0
