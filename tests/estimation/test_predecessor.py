@@ -292,3 +292,19 @@ def test_predecessor_length_enters_the_measurement():
     assert f.x_[0] == pytest.approx(10.0 + 20.0 + (L + 6.0) / 2)
     with pytest.raises(ValueError, match="length_m"):
         f.set_predecessor_length(-1.0)
+
+
+@pytest.mark.parametrize("accel, braking", [(-3.0, True), (0.0, False), (-0.1, False)])
+def test_braking_flags_a_deceleration_beyond_the_dead_band(accel, braking):
+    """An exact radar on a predecessor at a constant acceleration (ego at a constant
+    20 m/s): after 1 s the low-pass estimate has settled on it (τ = 0.08 s), and
+    ``braking`` says whether it lies beyond the 0.3 m/s² dead-band."""
+    f = kf()
+    assert not f.braking                                  # no track yet
+    for k in range(11):
+        t = 0.1 * k
+        s_p, v_p = 30.0 + 20.0 * t + 0.5 * accel * t * t, 20.0 + accel * t
+        rng = s_p - 20.0 * t - 0.5 * (f.ego_length_m + f.predecessor_length_m)
+        f.step(t, 20.0 * t, 20.0, RadarReturn(rng, v_p - 20.0, 0.0))
+    assert f.decel_ == pytest.approx(accel, abs=0.15)
+    assert f.braking is braking

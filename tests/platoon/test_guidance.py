@@ -99,14 +99,58 @@ def test_a_car_behind_closes_at_the_set_rate_then_follows_the_target(regime):
     np.testing.assert_allclose(ref_fast[:6], target[:6] - np.maximum(0.5 - 0.1 * np.arange(6), 0))
 
 
-def test_a_car_too_close_or_in_operation_keeps_the_target():
+@pytest.mark.parametrize("regime", [Regime.DEGRADED, Regime.ACC])
+def test_a_car_too_close_opens_at_the_set_rate_then_follows_the_target(regime):
+    """The mirror of closing: 3 m too close, opening at 1 m/s relative to the target
+    (the old law kept the target, i.e. the full 3 m error at every node)."""
+    from platoonmpc.platoon.guidance import shaped_reference
+    target, s_own, rate = _target(), 103.0, 1.0
+    ref = shaped_reference(target, s_own, regime, TS, 1.0, rate)
+    assert ref[0] == pytest.approx(s_own)                 # no error at the fixed node
+    np.testing.assert_allclose(np.diff(target) - np.diff(ref), np.full(20, rate * TS))
+    assert ref[-1] - target[-1] == pytest.approx(3.0 - rate * TS * 20)
+    ref_fast = shaped_reference(target, 100.5, regime, TS, 1.0, 0.5)  # 0.5 m at 0.5 m/s
+    np.testing.assert_allclose(ref_fast[10:], target[10:])
+    np.testing.assert_allclose(ref_fast[:11],
+                               target[:11] + np.maximum(0.5 - 0.05 * np.arange(11), 0))
+
+
+def test_the_shaped_reference_is_continuous_in_the_error():
+    """Both sides meet at e_0 = 0: the reference moves by no more than the change of the
+    car's position, node by node (independently: |Δref_k| ≤ |Δs_own|)."""
     from platoonmpc.platoon.guidance import shaped_reference
     target = _target()
-    for args in ((103.0, Regime.ACC, 1.0),              # 3 m too close: open it at once
-                 (97.0, Regime.OPERATIONAL, 1.0),        # eq. (2) as the paper has it
-                 (97.0, Regime.ACC, 0.0)):               # rate 0: shaping off
-        s_own, regime, rate = args
-        assert shaped_reference(target, s_own, regime, TS, rate) is target
+    prev = None
+    for s_own in np.linspace(99.0, 101.0, 401):           # through e_0 = 0
+        ref = shaped_reference(target, s_own, Regime.ACC, TS, 1.0, 2.0)
+        if prev is not None:
+            assert np.max(np.abs(ref - prev)) <= 0.005 + 1e-12
+        prev = ref
+
+
+def test_a_car_behind_a_braking_predecessor_holds_its_gap():
+    """hold (the predecessor filter sees a brake): a car behind its target does not
+    close; the reference keeps its present gap to the target, moving with the target's
+    speed (velocity matching); a car too close still opens."""
+    from platoonmpc.platoon.guidance import shaped_reference
+    target = 100.0 + np.cumsum(np.r_[0.0, np.full(20, 2.0) - 0.06 * np.arange(20)])
+    ref = shaped_reference(target, 97.0, Regime.ACC, TS, 1.0, 1.0, hold=True)
+    np.testing.assert_allclose(ref, target - 3.0)
+    np.testing.assert_allclose(shaped_reference(target, 103.0, Regime.ACC, TS, 1.0, 1.0,
+                                                hold=True),
+                               shaped_reference(target, 103.0, Regime.ACC, TS, 1.0, 1.0))
+
+
+def test_rate_zero_or_operation_keeps_the_target():
+    from platoonmpc.platoon.guidance import shaped_reference
+    target = _target()
+    for args in ((103.0, Regime.ACC, 1.0, 0.0),         # opening rate 0: at once
+                 (103.0, Regime.ACC, 1.0, None),        # (the old law's too-close side)
+                 (97.0, Regime.OPERATIONAL, 1.0, 1.0),  # eq. (2) as the paper has it
+                 (97.0, Regime.ACC, 0.0, 1.0),          # closing rate 0: shaping off
+                 (100.0, Regime.ACC, 1.0, 1.0)):        # on target
+        s_own, regime, close, open_ = args
+        assert shaped_reference(target, s_own, regime, TS, close, open_) is target
 
 
 def test_close_rate_is_validated_with_its_field_name():
@@ -115,3 +159,11 @@ def test_close_rate_is_validated_with_its_field_name():
     from platoonmpc.supervisor.regime import SupervisorConfig
     with pytest.raises(ConfigError, match="close_rate_mps"):
         build(SupervisorConfig, {"close_rate_mps": -1.0})
+
+
+def test_open_rate_is_validated_with_its_field_name():
+    from platoonmpc.config import build
+    from platoonmpc.errors import ConfigError
+    from platoonmpc.supervisor.regime import SupervisorConfig
+    with pytest.raises(ConfigError, match="open_rate_mps"):
+        build(SupervisorConfig, {"open_rate_mps": -1.0})

@@ -185,6 +185,12 @@ class PredecessorEstimator:
         return math.inf if not self.initialised else self.t_ - self._t_radar
 
     @property
+    def braking(self) -> bool:
+        """Whether the deceleration estimate is beyond the dead-band (the predecessor is
+        braking: the condition of the braking preview, whether or not it is on)."""
+        return self.initialised and self.decel_ + self.cfg.decel_deadband_mps2 < 0.0
+
+    @property
     def x_(self) -> np.ndarray:
         """Estimate ``[s_p, v_p]`` [m, m/s] at ``t_`` (a copy)."""
         return np.array([self._s, self._v])

@@ -184,6 +184,7 @@ class Car:
         self._offset = self._speed = 0.0  # broadcast: formation offset [m], own speed [m/s]
         self.checker = PlausibilityChecker(plausibility)
         self._close_rate = supervisor.close_rate_mps
+        self._open_rate = supervisor.open_rate_mps
         self.links = LinkMonitor(sorted(self._needed), self.Ts, window_s=supervisor.window_s,
                                  fair_missed=supervisor.fair_missed,
                                  poor_missed=supervisor.poor_missed,
@@ -287,7 +288,9 @@ class Car:
             if s_ref is None:  # nothing known ahead: hold the own speed
                 s_ref = s_own + max(v_own, 0.0) * self._horizon
             else:
-                s_ref = shaped_reference(s_ref, s_own, regime, self.Ts, self._close_rate)
+                braking = track is not None and self.kf.braking  # no closing on a brake
+                s_ref = shaped_reference(s_ref, s_own, regime, self.Ts,
+                                         self._close_rate, self._open_rate, hold=braking)
             v_ref = float((s_ref[1] - s_ref[0]) / self.Ts)
             front = front_bound(regime, heard.get(self.predecessor), track, self.beta)
             self._offset = formation_offset(heard, self.predecessor, gap, self.d0)

@@ -12,9 +12,10 @@ One controller core for every regime: what changes is the reference of the cost'
   regime, so the last plan may be stale: beyond the paper).
 * **ACC** — the radar/Kalman-filter prediction of the predecessor minus g.
 
-In degraded and ACC a car behind that target closes the gap at no more than a set speed
-relative to it (:func:`shaped_reference`, beyond the paper); a car too close opens it at
-once.
+In degraded and ACC the reference removes the error to that target at no more than a
+set speed relative to it, a car behind closing and a car too close opening the gap
+(:func:`shaped_reference`, beyond the paper); the rear-end row, not the reference, keeps
+a car too close safe.
 
 The rear-end row takes, node by node, whichever of the V2V reconstruction and the radar
 track gives the *lower* bound ``s − β σ`` (beyond the paper: a stale, lost or
@@ -94,23 +95,54 @@ def front_bound(regime: Regime, pred, track, beta: float):
 
 
 def shaped_reference(ref: np.ndarray, s_own: float, regime: Regime, Ts: float,
-                     close_rate_mps: float) -> np.ndarray:
-    """Degraded and ACC: a car behind its target closes the gap at no more than
-    ``close_rate_mps`` relative to it (beyond the paper).
+                     close_rate_mps: float, open_rate_mps: float | None = None,
+                     hold: bool = False) -> np.ndarray:
+    """Degraded and ACC: the gap's error to its target is removed at a bounded speed
+    relative to the target, on both sides, and not closed on a braking predecessor
+    (beyond the paper).
 
-    ``ref_k − max(e_0 − r k T_s, 0)``, ``e_0 = ref_0 − s_own`` > 0 the position error now
-    and r the closing rate: the reference starts at the car and reaches the target ``ref``
-    after ``e_0 / r``, with the target's speed plus r until then. A car too close (e_0 ≤ 0)
-    keeps ``ref``, so it opens the gap at once. Without V2V the gap is seen through a
-    noisy radar and a filter, and ``q_S (s − s_ref)²`` on the raw error turns a 2 m error
-    into full throttle: the reliability campaign's collision was such a follower, at full
-    throttle to close 2 m, meeting a predecessor that braked hard. Operational regime:
-    ``ref`` unchanged (eq. 2).
+    ``ref_k − (e_0 − clip(e_0, −r_o k T_s, r_c k T_s))``, ``e_0 = ref_0 − s_own`` the
+    position error now (> 0: the car is behind its target), r_c the closing and r_o the
+    opening rate: the reference starts at the car and reaches the target ``ref`` after
+    ``|e_0| / r``, moving with the target's speed plus r_c (closing) or minus r_o
+    (opening) until then. It is continuous in e_0 (both sides give ``ref`` at e_0 = 0),
+    and the position error it leaves the cost at node k is at most ``r k T_s``. With
+    ``hold`` (the predecessor filter sees a deceleration beyond its dead-band,
+    :attr:`~platoonmpc.estimation.predecessor.PredecessorEstimator.braking`) a car behind
+    its target keeps its present gap to it, ``ref_k − e_0``: pure velocity matching.
+
+    Why: the target moves with the predecessor's *predicted* speed, and that prediction
+    holds a measured deceleration for only ``decel_hold_s`` (0.5 s) of the 2 s horizon,
+    so during a brake the target runs ahead of the real predecessor. With
+    ``q_S (s − s_ref)²`` on the raw error the spacing loop is a high-gain position loop
+    on a constant gap without the leader's acceleration, which is string-unstable for
+    every actuator lag (Rajamani, *Vehicle Dynamics and Control*, 2nd ed., 2012,
+    Sec. 7.4): each car's speed error is amplified by the next. Behind, a 2 m error
+    closed at full throttle was the reliability campaign's collision; too close, a car
+    that took the full error braked harder than its predecessor, fell behind and then
+    closed at the target's speed + r_c into a predecessor still braking, so each
+    follower dipped further below the leader's speed, the last to a stop
+    (``outage-braking`` seed 5 GP off: 13 lane-violation steps, a 5.85 m gap). With the
+    bound, the error obeys ``ė = −r sign(e)`` on top of velocity matching: the reference
+    differs from the predecessor's predicted speed by at most r, so a follower's
+    position error cannot command more than r of extra speed of either sign, and no
+    closing at all while the predecessor brakes, when closing is what a lagging follower
+    must not do. What keeps a car too close safe is not the reference but the rear-end
+    chance constraint (eq. 13) on the radar track, which brakes as hard as the predicted
+    front car requires.
+
+    ``open_rate_mps`` None or 0: a car too close keeps ``ref`` (opens at once, the old
+    law); ``close_rate_mps`` 0: a car behind keeps ``ref``. Operational regime: ``ref``
+    unchanged (eq. 2).
     """
-    if regime == Regime.OPERATIONAL or close_rate_mps <= 0:
+    if regime == Regime.OPERATIONAL:
         return ref
     e0 = float(ref[0]) - float(s_own)
-    if e0 <= 0:
+    if hold and e0 > 0:
+        return ref - e0
+    rate = close_rate_mps if e0 > 0 else (open_rate_mps or 0.0)
+    if e0 == 0 or rate <= 0:
         return ref
     k = np.arange(ref.shape[0])
-    return ref - np.maximum(e0 - close_rate_mps * Ts * k, 0.0)
+    shrink = np.maximum(abs(e0) - rate * Ts * k, 0.0)
+    return ref - (shrink if e0 > 0 else -shrink)

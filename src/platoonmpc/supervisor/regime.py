@@ -74,6 +74,11 @@ class SupervisorConfig(Frozen):
         1.0, description="degraded and ACC: the largest speed [m/s] relative to the "
         "target at which the progress reference closes a gap larger than the policy's "
         "(0: at once, as in operation)")
+    open_rate_mps: Annotated[float, Field(ge=0, le=50)] = Field(
+        1.0, description="degraded and ACC: the largest speed [m/s] relative to the "
+        "target at which the progress reference opens a gap smaller than the policy's "
+        "(0: at once; the rear-end chance constraint, not the reference, keeps a car "
+        "too close safe)")
 
     def initial_regime(self) -> Regime:
         return _BY_NAME[self.initial]
