@@ -18,7 +18,8 @@ its own radar. One step:
    (:mod:`platoonmpc.supervisor`); move the gap reference toward its policy;
 5. the progress reference (the leader's virtual point previewed over the horizon,
    :meth:`~platoonmpc.sim.scenario.SpeedProfile.preview`; a follower's eq. (2) or its
-   regime's, closing a gap without V2V at a bounded speed, :mod:`.guidance`) and the
+   regime's, closing or opening a gap without V2V at a bounded speed relative to its
+   target and not closing on a braking predecessor, :mod:`.guidance`) and the
    rear-end row's front-car data (III-B.3);
 6. one controller step; broadcast the plan's position means and covariances and the regime.
 
