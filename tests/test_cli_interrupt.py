@@ -17,6 +17,7 @@ import time
 import pytest
 
 CLI = [sys.executable, "-m", "platoonmpc"]
+pytestmark = pytest.mark.alone  # deadlines after the signal: no other test meanwhile
 
 
 def start(*args, cwd=None):

@@ -13,6 +13,7 @@ from platoonmpc.net.world import WorldProcess
 from platoonmpc.sim.outcome import run_metrics
 
 KILL_STEP, BACK_STEP = 25, 30
+pytestmark = pytest.mark.alone  # real time: the restarted car must join within the run
 
 
 def test_a_killed_car_is_noticed_its_follower_goes_acc_and_a_restart_rejoins(tmp_path):
