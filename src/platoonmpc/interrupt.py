@@ -87,17 +87,36 @@ def step_boundary() -> Iterator[Callable[[], bool]]:
     """Mark a running closed loop; yields ``stop()``: whether a stop was requested.
 
     The loop calls ``stop()`` before each step and, when it returns True, ends and raises
-    :class:`Interrupted` with what it did. Outside :func:`graceful_sigint`, ``stop()`` is
-    always False.
+    :class:`Interrupted` with what it did (a loop calls it once more after its last step,
+    so a request made during that step is seen too). A request the loop never saw ends
+    the scope with :class:`KeyboardInterrupt`. Outside :func:`graceful_sigint`,
+    ``stop()`` is always False.
     """
     state = _ACTIVE
     if state is None:
         yield _never
         return
+    heeded = False
+
+    def stop() -> bool:
+        nonlocal heeded
+        if state.requested:
+            heeded = True
+        return heeded
+
     with state._lock:
         state.loops += 1
     try:
-        yield lambda: state.requested
+        yield stop
+    except BaseException:
+        raise
+    else:
+        # a request that came after the loop's last ``stop()`` (in its last step) and that
+        # no other loop still running will see: stop here, as outside a loop, rather than
+        # let the caller carry on to its next loop or to its end (exit 0 on a Ctrl-C)
+        if state.requested and not heeded and state.loops == 1:
+            state.requested = False  # answered by this KeyboardInterrupt
+            raise KeyboardInterrupt
     finally:
         with state._lock:
             state.loops -= 1

@@ -170,6 +170,7 @@ class WorldProcess:
                         self.progress(world.done, world.steps)
                     if self._at_end:
                         break
+                self.interrupted = self.interrupted or stop()  # Ctrl-C in the last step
             wall, cpu = time.perf_counter() - t_wall, time.process_time() - t_cpu
             self.running = False
             live = [i for i in range(n) if self.alive[i]]

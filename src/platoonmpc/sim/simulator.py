@@ -281,6 +281,7 @@ def _simulate(run: RunConfig, *, progress, controllers, plants, channel, order,
                 progress(world.done, world.steps)
             if at_end:
                 break
+        stopped = stopped or stop()  # a Ctrl-C during the last step: the whole run, stopped
     wall, cpu = time.perf_counter() - t_wall, time.process_time() - t_cpu
     bar.close()
     counters = [dict(c.controller.counters, messages_received=c.messages_received,
