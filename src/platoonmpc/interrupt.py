@@ -107,10 +107,7 @@ def step_boundary() -> Iterator[Callable[[], bool]]:
     with state._lock:
         state.loops += 1
     try:
-        yield stop
-    except BaseException:
-        raise
-    else:
+        yield stop  # (an exception of the loop's propagates from here)
         # a request that came after the loop's last ``stop()`` (in its last step) and that
         # no other loop still running will see: stop here, as outside a loop, rather than
         # let the caller carry on to its next loop or to its end (exit 0 on a Ctrl-C)

@@ -445,4 +445,5 @@ def _ray_entry(qx: float, qy: float, dx: float, dy: float, hl: float, hw: float)
     return lo
 
 
-__all__ = ["Pose", "Radar", "RadarConfig", "RadarReturn", "Target", "scene_returns", "SCENE_ARRAY_MIN_CARS"]
+__all__ = ["Pose", "Radar", "RadarConfig", "RadarReturn", "Target", "scene_returns",
+           "SCENE_ARRAY_MIN_CARS"]
