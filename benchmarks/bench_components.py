@@ -5,7 +5,7 @@ Run ``python benchmarks/bench_components.py [--calls 2000] [--json]`` from the r
 root. Each component is called in a tight loop after a warm-up (its compiled code built
 and cached first); printed: median, p99 and max per call [µs]:
 
-* ``DualTrackPlant.step`` over one 0.1 s control period (40 RK4 sub-steps), calm and
+* ``DualTrackPlant.step`` over one 0.1 s control period (22 RK4 sub-steps for the default car), calm and
   with wind, turbulence, a gust and a low-friction patch;
 * ``Sensors.measure`` with the default RTK-class sensors;
 * ``StateEstimator.step`` on those readings of a dual-track drive through alternating

@@ -171,9 +171,11 @@ def test_braking_on_a_low_mu_patch_is_capped_near_its_friction():
     decel = -(x[14, 3] - x[4, 3]) / 1.0  # after the 0.15 s brake lag
     drag = PP.drag_coefficient * x[4, 3] ** 2 / PP.m
     assert 0.9 * mu * G <= decel <= mu * G + drag
-    # the patch is the plant with its tyres' μ scaled by 0.3 (a recompiled plant)
+    # the patch is the plant with its tyres' μ scaled by 0.3 (a recompiled plant; at the
+    # same RK4 step: the slick tyres' lighter load transfer alone would allow a longer one)
     slick = PP.replace(front={"mu": mu * PP.front.mu}, rear={"mu": mu * PP.rear.mu})
-    np.testing.assert_allclose(x, full_brake(DualTrackPlant(slick)), rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(x, full_brake(DualTrackPlant(slick, max_step=on_patch.sub_step)),
+                               rtol=1e-12, atol=1e-12)
     np.testing.assert_array_equal(on_patch.disturbance_input[2:], [mu] * 4)
 
 

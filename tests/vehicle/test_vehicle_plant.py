@@ -300,3 +300,62 @@ def test_period_integrator_is_the_chain_of_compiled_steps_bit_for_bit(n_sub):
         w = rng.normal(0, 0.1, 3) * (i % 2)
         e = np.r_[rng.normal(0, 5, 2) * (i % 3 > 0), 1.0, rng.uniform(0.3, 1.0, 3)]
         assert np.array_equal(ref(z, u, w, e, 0.1 / n_sub)[0], new(z, u, w, e, 0.1 / n_sub)[0])
+
+
+# ---------------------------------------------------------------------- RK4 step
+def _stress_inputs():
+    """(start 6-state, commands per 0.1-s period): full braking to rest while steering,
+    a step steer at 40 m/s, a drive-off from rest at the steering stop (the stiff
+    low-speed regime) and a pedal chatter."""
+    rest, fast = [0.0, 0.0, 0.0, 25.0, 0.0, 0.0], [0.0, 0.0, 0.0, 40.0, 0.0, 0.0]
+    yield rest, [[-1.0, 0.05]] * 40
+    yield fast, [[0.3, 0.0]] * 3 + [[0.3, 0.05]] * 20
+    yield [0.0] * 6, [[1.0, 0.5]] * 30
+    yield [0.0, 0.0, 0.0, 3.0, 0.0, 0.0], [[(-1.0) ** k, 0.2 * (-1.0) ** (k // 3)] for k in range(30)]
+
+
+def _period_errors(params, **kw):
+    """Largest |z − z_ref| per internal state over single 0.1-s periods of the plant
+    (``step=h``: at RK4 step h whatever its stiffness), each started from a 0.1-ms-step
+    reference's state."""
+    worst = np.zeros(10)
+    for x0, commands in _stress_inputs():
+        ref, car = DualTrackPlant(params, max_step=1e-4), DualTrackPlant(params)
+        if "step" in kw:  # a step forced past the stiffness guard (what it guards against)
+            car.sub_step = kw["step"]
+        ref.reset(x0)
+        for u in commands:
+            z = ref.internal_state
+            ref.step(u, 0.1)
+            car._z = z
+            car.step(u, 0.1)
+            worst = np.maximum(worst, np.abs(car.internal_state - ref.internal_state))
+    return worst
+
+
+@pytest.mark.parametrize("mu", [1.0, 0.3])
+def test_the_default_rk4_step_resolves_the_plant(mu):
+    params = PlantParams().replace(front={"mu": mu}, rear={"mu": mu})
+    car = DualTrackPlant(params)
+    assert car.sub_step <= car.max_step == 5e-3
+    err = _period_errors(params)
+    # per period three orders below an RTK sensor's noise (2 cm, 0.05 m/s); measured
+    # 2e-6 m and 3e-5 m/s at μ = 0.3 (4.9-ms step), 5e-7 m and 7e-6 m/s at the former
+    # fixed 2.5-ms step; a step that made no difference would be no measurement
+    assert err[:3].max() < 1e-5 and err[3:6].max() < 1e-4, err
+    assert err.max() > 1e-12
+
+
+def test_stiff_light_cars_get_a_shorter_step_and_stay_accurate():
+    stiff = PlantParams(m=400.0, Iz=600.0).replace(
+        front={"cornering_stiffness": 4e5}, rear={"cornering_stiffness": 4.6e5})
+    default = DualTrackPlant()
+    car = DualTrackPlant(stiff)
+    # ρ grows with K_y / (m v_guard): several times the default car's
+    assert car.sub_step < default.sub_step / 4
+    err = _period_errors(stiff)
+    assert err[:3].max() < 1e-5 and err[3:6].max() < 1e-4, err
+    # the same car at the former fixed 2.5-ms step (ρ h ≈ 17): errors of mm/s (6e-3 m/s
+    # measured), the tyres' saturation alone keeping them bounded
+    coarse = _period_errors(stiff, step=2.5e-3)
+    assert coarse[3:6].max() > 10 * 1e-4, coarse

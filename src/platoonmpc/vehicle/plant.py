@@ -27,7 +27,7 @@ from .nominal import NU, NX, dynamics_expr, rk4_expr
 from .params import PAPER_CAR, VehicleParams
 from .disturbance import Disturbance, DisturbanceConfig, as_disturbance_config
 from .plant_model import (CALM, DISTURBANCE_NAMES, INTERNAL_NAMES, NE, NW, NZ, plant_integrator,
-                          rk4_step_symbolic)
+                          resolved_step, rk4_step_symbolic)
 from .plant_params import PlantNoise, PlantParams
 
 DT_MAX = 1.0  # s: longest step() accepted
@@ -80,7 +80,7 @@ def period_integrator(p: PlantParams, n_sub: int) -> ca.Function:
     symbolic here so that the code generator emits its ``mapaccum`` as a C loop around
     it: the chain compiled as an MX
     graph of calls to the separately compiled step costs ≈ 10 µs of call overhead per
-    0.1 s period (40 steps). Without a C compiler, :func:`plant_integrator` itself.
+    0.1 s period (22 steps). Without a C compiler, :func:`plant_integrator` itself.
     """
     step = rk4_step_symbolic(p)
     if n_sub == 1:
@@ -114,8 +114,14 @@ class DualTrackPlant:
         Source of the noise; the same seed gives the same trajectory (process noise
         and measurement noise use independent streams spawned from it).
     max_step : float
-        Largest internal RK4 step [s], in (0, 5e-3]; each ``step(u, dt)`` uses
-        ``ceil(dt / max_step)`` equal sub-steps inside one compiled CasADi call.
+        Largest internal RK4 step [s], in (0, 5e-3]. The step used is the smaller of it and
+        :func:`~.plant_model.resolved_step` of ``params`` (the plant's fastest mode
+        resolved, ρ h ≤ 1: ≈ 4.6 ms for the default car, shorter for stiffer tyres, a
+        lighter body or faster lags), :attr:`sub_step`; each ``step(u, dt)`` uses
+        ``ceil(dt / sub_step)`` equal sub-steps inside one compiled CasADi call. Against a
+        0.25-ms reference, the default's error over one 0.1-s period is below 2e-6 m/s and
+        1e-7 m on the closed-loop inputs of the braking, stop-and-go and lap scenarios, at
+        μ = 1 and 0.3 (tests/vehicle/test_vehicle_plant.py).
     disturbance : DisturbanceConfig, dict or None
         Wind, gusts, turbulence and friction patches (default: none, the plant exactly
         as without this argument). A dict is validated (ConfigError naming the field);
@@ -132,13 +138,14 @@ class DualTrackPlant:
     """
 
     def __init__(self, params: PlantParams | None = None, noise: PlantNoise | None = None,
-                 seed: int | np.random.Generator | None = None, max_step: float = 2.5e-3,
+                 seed: int | np.random.Generator | None = None, max_step: float = 5e-3,
                  disturbance: DisturbanceConfig | dict | None = None):
         if not (0.0 < max_step <= 5e-3):
             raise ValueError(f"max_step must be in (0, 5e-3] s, got {max_step}")
         self.params = params if params is not None else PlantParams()
         self.noise = noise if noise is not None else PlantNoise()
         self.max_step = float(max_step)
+        self.sub_step = min(self.max_step, resolved_step(self.params))
         self.disturbance = as_disturbance_config(disturbance)
         # separate streams: the true trajectory does not depend on how often one measures
         root = np.random.default_rng(seed)
@@ -184,7 +191,7 @@ class DualTrackPlant:
                 and math.isfinite(u[0]) and math.isfinite(u[1])):  # else: check, or say why
             u = check_vector("u", u, NU)
         dt = check_dt(dt)
-        n = sub_steps(dt, self.max_step)
+        n = sub_steps(dt, self.sub_step)
         if self._w_std.any():
             self._w = self._w_std * self._rng_w.standard_normal(NW)
         # wind and road under the car at the step's start, held over it (as u and w are)

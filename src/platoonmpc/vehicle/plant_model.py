@@ -180,6 +180,46 @@ def plant_rhs(p: PlantParams, z, u, w, e=CALM):
     )
 
 
+RK4_RESOLVED = 1.0
+"""Bound on ρ h, ρ the plant's fastest rate [1/s] and h the RK4 step: at ρ h = 1 the
+classical RK4 map of the fastest mode is within 0.9 % of e^{−ρh} for a real mode (and
+within 2 % in modulus for an oscillatory one), and 2.8× inside the method's stability
+limit (ρ h ≈ 2.79 on the real axis, 2.83 on the imaginary)."""
+
+
+@lru_cache(maxsize=64)
+def fastest_rate(p: PlantParams) -> float:
+    """Largest eigenvalue modulus ρ [1/s] of ∂ż/∂z of :func:`plant_rhs` over the states
+    that make the plant stiffest.
+
+    The stiff modes are the lateral and yaw ones at low wheel speed (the slip angles
+    divide by ``max(v_x, v_min_guard)``, so ∂F_y/∂v_y ≈ K_y / v_min_guard there), the
+    load-transfer, actuator and brake-sign lags: the Jacobian is evaluated at rest, at
+    the guard speed and above (to 40 m/s), straight and at the steering stop, with the
+    loads shifted by ±μ g in either direction and the pedal at −1, 0, 1 (calm air, full
+    friction, no process noise).
+    """
+    z, u = ca.SX.sym("z", NZ), ca.SX.sym("u", 2)
+    jac = ca.Function("plant_jac", [z, u],
+                      [ca.jacobian(plant_rhs(p, z, u, np.zeros(NW), CALM), z)])
+    g = 9.81 * max(p.front.mu, p.rear.mu)
+    rho = 0.0
+    for vx in (0.0, p.v_min_guard, 2.0 * p.v_min_guard, 10.0, 40.0):
+        for delta in (0.0, p.steer_max):
+            for ax, ay in ((0.0, 0.0), (g, 0.0), (-g, 0.0), (0.0, g), (0.0, -g)):
+                for pedal in (-1.0, 0.0, 1.0):
+                    zk = [0.0, 0.0, 0.0, vx, 0.0, 0.0, delta, pedal, ax, ay]
+                    J = np.array(jac(zk, [pedal, delta]))
+                    rho = max(rho, float(np.max(np.abs(np.linalg.eigvals(J)))))
+    return rho
+
+
+def resolved_step(p: PlantParams) -> float:
+    """Largest RK4 step [s] that resolves the plant's fastest mode:
+    :data:`RK4_RESOLVED` / :func:`fastest_rate` (≈ 5.9 ms for the default car)."""
+    return RK4_RESOLVED / fastest_rate(p)
+
+
 @lru_cache(maxsize=64)
 def rk4_step(p: PlantParams) -> ca.Function:
     """One classical RK4 step ``(z, u, w, e, h) -> z⁺`` of :func:`plant_rhs`, compiled to C.
