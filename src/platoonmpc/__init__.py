@@ -24,7 +24,7 @@ _EXPORTS = {
     "run": "api", "load_run": "api", "Run": "api", "resolve_run": "api",
     # scenarios and the simulator
     "RunConfig": "sim.scenario", "ScenarioConfig": "sim.scenario",
-    "SCENARIOS": "sim.scenario", "simulate": "sim.simulator", "SimResult": "sim.simulator",
+    "SCENARIOS": "names", "simulate": "sim.simulator", "SimResult": "sim.simulator",
     # controllers
     "MpccController": "mpc.controller", "NmpcController": "mpc.nmpc",
     "MpccConfig": "mpc.settings", "default_config": "mpc.settings",

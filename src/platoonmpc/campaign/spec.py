@@ -43,6 +43,7 @@ from pydantic_core import PydanticCustomError
 
 from ..config import Frozen, build
 from ..errors import ConfigError
+from ..names import bundled_specs
 from ..sim.scenario import RunConfig
 from .axes import AXES, apply_axes, check_value
 
@@ -244,13 +245,6 @@ def plan_runs(spec: CampaignSpec) -> list[PlannedRun]:
 
 
 # ---------------------------------------------------------------------- spec files
-def bundled_specs() -> tuple[str, ...]:
-    """Names of the bundled campaign specs (``platoonmpc/configs/campaigns``)."""
-    folder = resources.files("platoonmpc") / "configs" / "campaigns"
-    return tuple(sorted(p.name.rsplit(".", 1)[0] for p in folder.iterdir()
-                        if p.name.endswith((".yaml", ".yml", ".json"))))
-
-
 def _spec_path(spec: str) -> Path:
     path = Path(spec)
     if path.is_file():

@@ -21,8 +21,8 @@ from ..interrupt import EXIT_CODE
 
 
 def register(subparsers) -> None:
-    from ..campaign.spec import bundled_specs
     from ..cli import plain
+    from ..names import bundled_specs
 
     p = subparsers.add_parser("campaign", help="run a batch of scenarios on Dask into a "
                               "Parquet table", description=plain(__doc__))

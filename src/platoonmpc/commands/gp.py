@@ -15,14 +15,7 @@ import os
 import secrets
 from pathlib import Path
 
-from ..config import build
-from ..gp.data import REGRESSORS, ResidualDataset
-from ..gp.defaults import RECIPE_EXCITATION, RECIPE_SEED, RECIPE_TRAIN, collect_default, \
-    default_model_path, default_nominal
-from ..gp.excitation import ExcitationConfig
-from ..gp.runs import dataset_from_run
-from ..gp.sparse import SparseGP
-from ..gp.train import TrainConfig, evaluate, train
+from ..gp.settings import RECIPE_EXCITATION, RECIPE_SEED, RECIPE_TRAIN, REGRESSORS
 
 
 def register(subparsers) -> None:
@@ -105,7 +98,12 @@ def _save_exactly(obj, out: str) -> Path:
 
 
 def _collect(args: argparse.Namespace) -> int:
+    from ..config import build
     from ..errors import ConfigError
+    from ..gp.data import ResidualDataset
+    from ..gp.defaults import collect_default, default_nominal
+    from ..gp.runs import dataset_from_run
+    from ..gp.settings import ExcitationConfig
 
     if args.duration < 0:
         raise ConfigError(f"--duration must be >= 0, got {args.duration:g}")
@@ -126,6 +124,11 @@ def _collect(args: argparse.Namespace) -> int:
 
 
 def _train(args: argparse.Namespace) -> int:
+    from ..config import build
+    from ..gp.data import ResidualDataset
+    from ..gp.settings import TrainConfig
+    from ..gp.train import train
+
     _check_out(args.out)
     cfg = build(TrainConfig, {"n_inducing": args.inducing, "method": args.method,
                               "n_hyper": args.n_hyper, "random_state": args.seed,
@@ -139,6 +142,11 @@ def _train(args: argparse.Namespace) -> int:
 
 
 def _eval(args: argparse.Namespace) -> int:
+    from ..gp.data import ResidualDataset
+    from ..gp.defaults import default_model_path
+    from ..gp.sparse import SparseGP
+    from ..gp.train import evaluate
+
     path = default_model_path() if args.model == "default" else args.model
     metrics = evaluate(SparseGP.load(path), ResidualDataset.load(args.data))
     if args.json:

@@ -7,7 +7,6 @@ import json
 from pathlib import Path
 
 from ..records import atomic_open
-from ..road import bundled_roads, load_road
 
 
 def register(subparsers) -> None:
@@ -36,6 +35,8 @@ def _png_path(text: str) -> Path:
 
 
 def _cmd_roads(args) -> int:
+    from ..road import bundled_roads, load_road
+
     for name in bundled_roads():
         road = load_road(name)
         kind = "closed" if road.centerline.closed else "open"
@@ -44,6 +45,8 @@ def _cmd_roads(args) -> int:
 
 
 def _cmd_info(args) -> int:
+    from ..road import load_road
+
     info = load_road(args.name).info()
     if args.json:
         print(json.dumps(info, indent=2))
@@ -68,6 +71,7 @@ def _cmd_show(args) -> int:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
+    from ..road import load_road
     from ..road.plot import plot_road
     from ..sim.output import OutputError, check_writable_parent
 

@@ -65,8 +65,7 @@ def register(subparsers) -> None:
 
 def add_scenario_options(p, *, positional: bool) -> None:
     """The scenario and its overrides (shared by ``run`` and ``car``)."""
-    from ..platoon.graph import TOPOLOGIES
-    from ..sim.scenario import SCENARIO_ALIASES, SCENARIOS
+    from ..names import SCENARIO_ALIASES, SCENARIOS, TOPOLOGIES
 
     names = dict(choices=SCENARIOS + tuple(SCENARIO_ALIASES), metavar="SCENARIO",
                  help="bundled scenario: " + ", ".join(SCENARIOS)

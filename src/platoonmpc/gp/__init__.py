@@ -10,10 +10,22 @@
 * :mod:`~platoonmpc.gp.train` — :func:`train`, held-out :func:`evaluate`.
 * :mod:`~platoonmpc.gp.defaults` — the shipped model, :func:`load_default`, its recipe.
 * :mod:`~platoonmpc.gp.files` — the ``.npz`` file envelope and the GP error types.
+* :mod:`~platoonmpc.gp.settings` — the collection and training settings, the recipe.
+
+The names below load on first use, so that the light :mod:`~platoonmpc.gp.settings`
+(the command line's defaults) does not import the GP.
 """
 
-from .files import GPDataError, GPModelError
-from .data import REGRESSORS
-from .sparse import OUTPUT_NAMES, SparseGP
+_EXPORTS = {"SparseGP": "sparse", "OUTPUT_NAMES": "sparse", "GPModelError": "files",
+            "GPDataError": "files", "REGRESSORS": "settings"}
 
 __all__ = ["SparseGP", "GPModelError", "GPDataError", "REGRESSORS", "OUTPUT_NAMES"]
+
+
+def __getattr__(name: str):
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    from importlib import import_module
+
+    return getattr(import_module(f".{module}", __name__), name)

@@ -36,14 +36,12 @@ import numpy as np
 from ..records import software_versions
 from ..vehicle.nominal import NU, NX, NominalModel
 from .files import GPDataError, read_npz, write_npz_atomic
+from .settings import REGRESSORS
 
 B_D = np.vstack([np.zeros((3, 3)), np.eye(3)])
 """Residual selector B_d of eq. (3): (v_x, v_y, ω) rows of the 6-state."""
 FORMAT = "platoonmpc-gp-dataset"
 VERSION = 2
-REGRESSORS = {"paper": ("vx", "vy", "omega", "D", "delta"),
-              "lagged": ("vx", "vy", "omega", "D", "delta", "D_prev", "delta_prev")}
-"""Input names of each GP regressor kind (eq. 4 and its lagged extension)."""
 
 
 def nominal_fingerprint(model: NominalModel) -> dict[str, Any]:

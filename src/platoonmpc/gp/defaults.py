@@ -9,9 +9,10 @@ a model of the bundled :class:`~platoonmpc.vehicle.DualTrackPlant` (default
     platoonmpc gp train data.npz --out default_gp.npz        # regressor "lagged"
 
 i.e. :func:`build_default` with :data:`RECIPE_SEED`, :data:`RECIPE_EXCITATION` and
-:data:`RECIPE_TRAIN` (the CLI defaults); ``tests/gp/test_defaults.py`` re-runs it and
-compares the result with the shipped file (the dataset by its SHA-256 and the posterior on
-every run; the whole fit, about a minute, under ``pytest -m slow``).
+:data:`RECIPE_TRAIN` (the CLI defaults, kept in the light :mod:`~platoonmpc.gp.settings`);
+``tests/gp/test_defaults.py`` re-runs it and compares the result with the shipped file
+(the dataset by its SHA-256 and the posterior on every run; the whole fit, about a
+minute, under ``pytest -m slow``).
 
 The fit reproduces to the last bits only on the same BLAS kernels: the hyper-parameter
 optimisation amplifies the round-off of OpenBLAS's CPU-specific kernels (OpenBLAS picks
@@ -30,13 +31,12 @@ from pathlib import Path
 
 from ..vehicle import PAPER_CAR, NominalModel
 from .data import ResidualDataset, nominal_fingerprint
-from .excitation import ExcitationConfig, collect
+from .excitation import collect
+from .settings import RECIPE_EXCITATION, RECIPE_SEED, RECIPE_TRAIN, ExcitationConfig, \
+    TrainConfig
 from .sparse import SparseGP
-from .train import TrainConfig, train
+from .train import train
 
-RECIPE_SEED = 0
-RECIPE_EXCITATION = ExcitationConfig()
-RECIPE_TRAIN = TrainConfig()
 DEFAULT_TS = 0.1  # s, the paper's T_s,MPC
 RECIPE_BLAS_CORETYPE = "SkylakeX"
 """OpenBLAS kernels (``OPENBLAS_CORETYPE``) of the run that made the shipped file."""

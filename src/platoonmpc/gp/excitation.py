@@ -27,39 +27,12 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import numpy as np
-from pydantic import Field, model_validator
 
-from ..config import Frozen
 from ..vehicle.nominal import NominalModel
 from ..vehicle.params import G
 from ..vehicle.plant import Plant
 from .data import ResidualDataset
-
-
-class ExcitationConfig(Frozen):
-    """Settings of :func:`collect` (SI units)."""
-
-    duration_s: float = Field(1500.0, gt=0, le=1e6, description="total driving time [s]")
-    episode_s: float = Field(60.0, gt=0, le=3600, description="longest episode [s]")
-    segment_s: tuple[float, float] = Field((1.0, 5.0), description="segment length range [s]")
-    v_min: float = Field(5.0, gt=0, le=60, description="lowest speed of the envelope [m/s]")
-    v_max: float = Field(35.0, gt=0, le=80, description="highest speed [m/s]")
-    v_abort: float = Field(3.0, gt=0, le=60, description="episode ends below this v_x [m/s]")
-    mu: float = Field(1.0, gt=0.05, le=2.0, description="road friction used to size steering")
-    usage_max: float = Field(1.1, gt=0, le=3, description="largest δ / δ_lim(v) [-]")
-    rate_min: float = Field(0.05, gt=0, le=1, description="slowest command rate / nominal limit")
-    slip_abort: float = Field(0.15, gt=0, le=1, description="episode ends if |v_y| > this v_x")
-    p_pulse: float = Field(0.35, ge=0, le=1, description="probability of a D-pulse segment")
-    k_speed: float = Field(0.25, gt=0, le=5, description="speed P-gain [1/(m/s)]")
-
-    @model_validator(mode="after")
-    def _check(self) -> "ExcitationConfig":
-        if not (0 < self.segment_s[0] <= self.segment_s[1]):
-            raise ValueError(f"segment_s must be an increasing positive pair, got {self.segment_s}")
-        if not (self.v_abort < self.v_min < self.v_max):
-            raise ValueError(f"need v_abort < v_min < v_max, got {self.v_abort}, "
-                             f"{self.v_min}, {self.v_max}")
-        return self
+from .settings import ExcitationConfig
 
 
 def collect(make_plant: Callable[[int], Plant], model: NominalModel,

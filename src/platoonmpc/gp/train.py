@@ -9,31 +9,13 @@ share of residuals inside μ ± 2σ with σ² the predictive variance (GP + lear
 from __future__ import annotations
 
 import hashlib
-from typing import Literal
 
 import numpy as np
-from pydantic import Field
 
-from ..config import Frozen
 from .data import ResidualDataset
 from .files import GPModelError
+from .settings import TrainConfig
 from .sparse import OUTPUT_NAMES, SparseGP
-
-
-class TrainConfig(Frozen):
-    """Settings of :func:`train` (constructor arguments of :class:`SparseGP`)."""
-
-    n_inducing: int = Field(100, ge=1, le=100, description="inducing points M")
-    method: Literal["fitc", "dtc"] = "fitc"
-    n_hyper: int = Field(400, ge=10, le=5000, description="marginal-likelihood subset size")
-    n_restarts: int = Field(0, ge=0, le=20)
-    n_iter: int = Field(100, ge=0, le=1000,
-                        description="L-BFGS-B iterations of each output's sparse evidence")
-    inducing_iter: int = Field(50, ge=0, le=1000,
-                               description="joint iterations also moving the inducing points")
-    random_state: int = Field(0, ge=0)
-    regressor: Literal["paper", "lagged"] = Field(
-        "lagged", description="GP input: eq. (4)'s z, or z plus the previous command")
 
 
 def train(data: ResidualDataset, config: TrainConfig = TrainConfig()) -> SparseGP:

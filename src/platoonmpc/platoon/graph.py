@@ -41,9 +41,7 @@ from pydantic_core import InitErrorDetails, PydanticCustomError
 
 from ..config import Frozen
 from ..errors import ConfigError
-
-TOPOLOGIES = ("pf", "plf", "bd", "tpf", "a2a", "custom")
-"""Names accepted by :attr:`GraphConfig.topology` (see its description)."""
+from ..names import TOPOLOGIES
 
 Topology = Literal["pf", "plf", "bd", "tpf", "a2a", "custom"]
 

@@ -21,6 +21,7 @@ from pydantic import Field, field_validator, model_validator
 
 from ..config import Frozen, build, deep_merge
 from ..errors import ConfigError, UnknownNameError
+from ..names import SCENARIO_ALIASES, SCENARIOS
 from ..mpc.settings import MpccConfig, default_config
 from ..comm.channel import ChannelConfig
 from ..comm.plausibility import PlausibilityConfig
@@ -32,12 +33,6 @@ from ..supervisor.regime import SupervisorConfig
 from ..vehicle.params import VehicleParams
 from ..vehicle.disturbance import DisturbanceConfig
 from ..vehicle.plant_params import ParameterSpread, PlantParams
-
-SCENARIOS = ("single-cruise", "single-speed-change", "single-braking", "plf-speed-change",
-             "plf-lane-change", "plf-emergency-braking", "plf-stop-and-go", "acc-speed-change",
-             "comm-outage", "lossy-plf", "outage-braking", "spoofed-v2v", "single-stop")
-SCENARIO_ALIASES = {"single-lap": "single-cruise"}
-"""Former scenario names that still work (``single-lap`` drives an open road, not a lap)."""
 
 
 class SpeedStep(Frozen):
