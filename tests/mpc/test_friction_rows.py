@@ -104,3 +104,28 @@ def test_single_braking_keeps_measured_acceleration_in_the_circle_with_the_gp():
     assert friction_violations(log, run.controller.limits.mu, run.controller.Ts) == 0
     assert counters["qp_failures"] == 0
     assert np.min(log["vx"]) < 7.0             # the braking to 6 m/s happened
+
+
+@pytest.mark.parametrize("gp_on", [False, True], ids=["gp-off", "gp-on"])
+def test_a_stopped_tail_of_a_braking_plan_may_speed_up_again(gp_on):
+    """A plan braked to a stop by its last node (v̄_N = 0.13 m/s, D = −1): the friction
+    rows took the low-speed model's brake fade, linearised at its foot (≈ 18 m/s² of
+    braking per m/s), so the braking facet at node N allowed v_N ≤ 0.54 m/s, whatever the
+    rest of the plan: a car kept planning "drive on, then stop at the horizon's end" (the
+    reliability campaign's lane violations). The rows now take eq. (1)'s traction law,
+    which bounds the faded braking force: the facet hardly depends on v_x and, at D = −1,
+    cannot bind (7.8 m/s² at most, below μ g cos(π/16) = 8.66)."""
+    cfg = default_config(N=N, gp={"enabled": gp_on})
+    prob = MpccProblem(PAPER_CAR, cfg)
+    s = 10.0 + np.array([0.0, 1.0, 1.6, 1.9, 2.0])
+    fr = REF.frame(s)
+    x = np.zeros((N + 1, 7))
+    x[:, :2], x[:, 2], x[:, 6] = fr.xy, fr.heading, s
+    x[:, 3] = [6.0, 4.0, 2.0, 0.6, 0.13]
+    u = np.c_[np.full(N, -1.0), np.zeros(N), x[1:, 3]]
+    qp = prob.build(x, u, np.array([-1.0, 0.0, 6.0]), fr, s, np.zeros(N + 1),
+                    np.full(N + 1, np.inf))
+    brake = 1 + cfg.limits.friction_facets // 2  # the facet θ = π: −a_x ≤ μ g cos(π/n)
+    dv = qp.C[N, brake, 3] / prob.T_xi[3]        # ∂(−a_x)/∂v_x at node N [1/s]
+    assert abs(dv) < 0.1
+    assert qp.ug[N, brake] > 0.5                 # the facet is far from binding

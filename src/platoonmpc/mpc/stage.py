@@ -48,9 +48,10 @@ The path near ``s̄_t`` is a local circular arc through the road's frame at ``s�
 the road's exactly there (∂e_c/∂s = −κ e_l, ∂e_l/∂s = −1 + κ e_c), which is all the
 first-order linearisation uses.
 
-**Low speed.** The dynamics and the friction rows' a_x use ``cfg.low_speed`` (kinematic
-blend below the band, brakes fading at standstill: :mod:`platoonmpc.vehicle.nominal`);
-the GP rows ``P_GP`` arrive already faded by the layer. Above the band the low-speed
+**Low speed.** The dynamics use ``cfg.low_speed`` (kinematic blend below the band, brakes
+fading at standstill: :mod:`platoonmpc.vehicle.nominal`); the GP rows ``P_GP`` arrive
+already faded by the layer. The friction rows' a_x is the traction law of eq. (1) without
+the standstill fade (:func:`friction_accel`). Above the band the low-speed
 model *is* eq. (1) (to rounding), but its terms still cost ≈ 25 % more instructions; so
 the compiled map switches per stage (a CasADi ``Function.if_else``, only one branch
 runs) to the same stage written with eq. (1) alone when the linearisation speed is at
@@ -112,16 +113,22 @@ def n_rows(cfg: MpccConfig) -> int:
     return 2 + cfg.limits.friction_facets
 
 
-def friction_accel(params: VehicleParams, cfg: MpccConfig, x, u, dz, P, low=None):
+def friction_accel(params: VehicleParams, cfg: MpccConfig, x, u, dz, P):
     """Planar acceleration ``(a_x, a_y)`` [m/s²] of the friction rows (III-B.4, module notes).
 
-    a_x is the traction law F_rx(v_x, D)/m; with ``cfg.gp.enabled`` plus the GP's mean
+    a_x is the traction law F_rx(v_x, D)/m of eq. (1), without the low-speed model's fade of
+    the brakes below ``v_stop``: the fade only lowers the braking force (so the rows stay a
+    bound on it), and linearised at its foot (≈ 18 m/s² per m/s at 0.13 m/s) it made the
+    braking facet of a plan's stopped tail forbid that tail to speed up again (v_N ≤ 0.5 m/s
+    whatever the rest of the plan did: in the reliability campaign a car, its plan braked
+    to a stop once, planned full throttle now to make up for the stop it could not undo).
+    With ``cfg.gp.enabled`` plus the GP's mean
     correction of v_x over the step per T_s, linearised at the stage's point from the rows
     ``P_GP`` (μ̄_vx + J̄_vx (z − z̄)) / T_s (eq. 5; ``dz`` = z − z̄), J̄_vx restricted to
     z's longitudinal entries v_x, D, D_prev (module notes). a_y = κ v_x²: the lateral
     acceleration the path demands.
     """
-    ax = longitudinal_accel_expr(params, x[3], u[0], low)
+    ax = longitudinal_accel_expr(params, x[3], u[0])
     if cfg.gp.enabled:
         gp = P[P_GP]
         lon = (0, 3, 5)  # ∂μ_vx/∂(v_x, D, D_prev): the row's a_y is fixed by the path
@@ -250,7 +257,7 @@ class StageData:
         rows.append(ca.dot(a, xs[:2]))
         lo.append(ca.fmin(lb, mid) - pa)
         hi.append(ca.fmax(ub, mid) - pa)
-        ax, ay = friction_accel(params, cfg, xs, us, dz, P, low)
+        ax, ay = friction_accel(params, cfg, xs, us, dz, P)
         nf = lim.friction_facets
         a_lim = lim.mu * G * np.cos(np.pi / nf)
         fm = P[P_FRIC] if cfg.gp.enabled else 0.0
