@@ -61,6 +61,29 @@ def test_impossible_braking_gives_rear_end_slack_and_brakes():
     assert res.command[0] < -0.2  # braking
 
 
+def test_impossible_braking_is_not_bought_back_by_steering():
+    """A stopped car 15 m ahead at 25 m/s, the car slightly yawed: the rear-end row cannot
+    hold, and its exact penalty made the plan swerve to win centimetres along the path
+    (planned δ up to 0.47 rad, 2.2 m off centre, the progress s held 6.7 m behind the car
+    as lag). With the row on the car's own position and raised to the hardest braking's
+    reach, the plan brakes as hard, stays in its lane and reports the violation."""
+    ctrl = MpccController(PAPER_CAR, CFG)
+    state = np.array([0.0, 0.05, 0.01, 25.0, 0.02, 0.02])
+    ctrl.step(state, 0.0, Context(STRAIGHT, horizon_ref(0.0, 25.0)))
+    front = np.full(CFG.N + 1, 15.0)
+    for k in range(3):
+        ctx = Context(STRAIGHT, horizon_ref(0.0, 25.0), front_s=front,
+                      front_sigma=np.full(CFG.N + 1, 0.5))
+        res = ctrl.step(state, 0.1 * (k + 1), ctx)
+        assert_safe(res)
+        assert np.abs(res.u_pred[:, 1]).max() < 0.05
+        assert np.abs(res.x_pred[:, 1]).max() < 0.2
+        assert np.abs(res.x_pred[:, 0] - res.x_pred[:, 6]).max() < 0.1  # no lag held as slack
+        assert res.slack[:, -1].max() > 10.0  # the violation of the bound as given
+    assert res.command[0] < -0.8
+    assert ctrl.counters["rear_within_reach"] == 3
+
+
 def test_failed_qp_falls_back_to_shifted_plan_then_brakes(monkeypatch):
     ctrl, plant = MpccController(PAPER_CAR, CFG), NominalPlant(PAPER_CAR)
     plant.reset([0.0, 0.0, 0.0, 20.0, 0.0, 0.0])

@@ -83,7 +83,8 @@ def test_impossible_braking_gives_rear_end_slack_and_brakes():
     assert res.qp_status == QpStatus.SOLVED
     assert res.slack[:, -1].max() > 1.0
     assert res.command[0] < 0
-    assert np.all(res.x_pred[1:, 6] <= front[1:] - CFG.limits.d_safe_m + res.slack[1:, -1] + 1e-6)
+    # the row bounds the car's own curvilinear position (eq. 13), on this road its X
+    assert np.all(res.x_pred[1:, 0] <= front[1:] - CFG.limits.d_safe_m + res.slack[1:, -1] + 1e-6)
 
 
 def test_controller_kind_selects_the_class():

@@ -108,7 +108,7 @@ def test_error_map_matches_road_errors_and_fd():
 
 
 def test_lane_and_friction_rows(setup):
-    _, prob, qp, x, u, u_prev, fr = setup
+    ref, prob, qp, x, u, u_prev, fr = setup
     T, Tw = prob.T_xi, prob.T_du
     t = 2
     # lane row: unit normal across the corridor, bounds = borders minus margins
@@ -134,8 +134,15 @@ def test_lane_and_friction_rows(setup):
         np.testing.assert_allclose(qp.D[t, 1 + j, 0] / Tw[0], grad[1], rtol=1e-6)
         a_lim = CFG.limits.mu * G * np.cos(np.pi / nf)
         np.testing.assert_allclose(qp.ug[t, 1 + j], a_lim - h(np.array([x[t, 3], D])), atol=1e-9)
-    # rear-end row inactive without a front car
-    assert np.isinf(qp.ug[t, -1]) and qp.C[t, -1, 6] == pytest.approx(T[6])
+    # rear-end row inactive without a front car; it bounds the car's own curvilinear
+    # position (eq. 13's μ_s,ego): the gradient of the road projection of (X, Y), none on s
+    assert np.isinf(qp.ug[t, -1])
+    for k in range(CFG.N + 1):
+        C = qp.C[k, -1] / T
+        proj = fd(lambda p: ref.project_point(p[0], p[1], x[k, 6])[0], x[k, :2])
+        np.testing.assert_allclose(C[:2], proj, rtol=1e-4)
+        assert abs(C[6]) < 1e-4
+        np.testing.assert_array_equal(np.delete(C, [0, 1, 6]), 0.0)
 
 
 def test_gp_rows_give_the_embedded_residual_linearisation():

@@ -74,7 +74,9 @@ def test_a_plan_braked_to_a_stop_does_not_keep_the_stop_gp_off_a():
     stay at the bound with the car 2–3 m ahead of it as lag error, which the plan bought
     back by steering (planned δ up to 0.5 rad): δ up to 0.22 rad, 0.76 m off centre, 4
     lane-violation steps, min CoG gap 7.9 m. The friction rows now take eq. (1)'s traction
-    law without the fade (mpc/stage.py ``friction_accel``)."""
+    law without the fade (mpc/stage.py ``friction_accel``); the rear-end row is on the
+    car's own curvilinear position (``ego_progress``), raised to what the hardest braking
+    reaches (mpc/controller.py, "Rear-end rows within reach")."""
     m = _run({"cars": 5, "seed": 152619948, "gp": False, "loss": 0.3406137979140069,
               "burst_s": 0.0, "latency_s": 0.19971074471625938, "outage_start_s": 6.0,
               "mass_spread": 0.2, "tyre_spread": 0.15, "radar_noise": 2.3692223272977446})

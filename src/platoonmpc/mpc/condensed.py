@@ -17,9 +17,9 @@ friction polygon and rear-end bound (III-B.2–4), the state boxes (III-B.1) as 
 row-major layout of :class:`~platoonmpc.qp.condensed.CondensedQp`: every row of ``Γ_{t+1}``
 is a short linear combination of rows of ``Γ_t`` (``Γ_{t+1}[i] = Σ_k A_t[i,k] Γ_t[k] +
 B_t[i] E_t``), every general row of ``A`` one of rows of ``Γ_t`` (the lane row uses
-``X, Y``, each of the 16 friction rows ``v_x, D_prev`` plus ``D_t[r]``, the rear row ``s``),
-a state-box row *is* a row of ``Γ_t``, and the Hessian rows below the diagonal are
-``H[3i+l, :3i] = W_i[l] Γ_{i+1}[:, :3i]`` with ``W_i = B_iᵀ P_{i+1}``,
+``X, Y``, each of the 16 friction rows ``v_x, D_prev`` plus ``D_t[r]``, the rear row
+``X, Y, s``), a state-box row *is* a row of ``Γ_t``, and the Hessian rows below the
+diagonal are ``H[3i+l, :3i] = W_i[l] Γ_{i+1}[:, :3i]`` with ``W_i = B_iᵀ P_{i+1}``,
 ``P_i = Q_i + A_iᵀ P_{i+1} A_i`` (backward recursion, never forming ``Γᵀ Q Γ``). Each such
 row is one call of a small SX *row kernel* specialised to its stage (width ``3t``) and to
 the structural sparsity of the rows it combines, which is exact: block patterns

@@ -12,6 +12,21 @@ Each :meth:`MpccController.step`:
    the shifted previous plan is used instead (then a safe braking command once it is
    exhausted); the event is counted and logged.
 
+**Rear-end rows within reach** (beyond the paper). Before each QP the rear-end rows
+(III-B.3, eq. 13, on the car's own curvilinear position,
+:func:`~platoonmpc.mpc.stage.ego_progress`) are evaluated in the QP's own linearised
+model at the hardest braking from the plan — D ramped from the applied D to D_min at the
+rate bound, steering and v_θ as planned — and a bound this braking cannot meet is raised
+to what it reaches: the row then asks for that braking and no more. Without it, the
+row's exact penalty (ρ1 = 1000 per metre and stage) bought back centimetres of an
+unavoidable violation with whatever else moves the car along the path, i.e. steering: in
+a QP of the reliability campaign the plan swerved 0.46 m off centre to lower its rear-end
+slack by 0.12 m summed over the horizon (13.60 against 13.72 m with the steering held);
+at 25 m/s 15 m behind a stopped car the plan steered up to 0.47 rad, 2.2 m off centre
+(tests/mpc/test_controller.py, tests/sim/test_reliability_cases.py). The plan's violation
+of the bound as given is still reported as the row's slack; ``counters["rear_within_reach"]``
+counts the steps with a raised bound.
+
 Steps 1 and 3, and the lane margin and rear-end bound, are those of every receding-horizon
 controller here (:class:`~platoonmpc.mpc.horizon.RecedingHorizonController`).
 :meth:`MpccController.step_phases` is the same step in three phases (up to the QP's
@@ -65,6 +80,50 @@ class MpccController(RecedingHorizonController):
         # condensed back-ends get their QP straight from compiled code (fast path)
         self.condenser = CondensedBuilder(self.problem) if self.solver.condensed else None
         self.last_qp = self.last_solution = None  # the step's last QP and its solution
+        # D's fall per stage at the rate bound, for the hardest braking (module notes)
+        self._ramp = params.D_rate_max * cfg.Ts * np.arange(1, cfg.N + 1)
+
+    def _braking_steps(self) -> np.ndarray:
+        """Scaled steps ω_D (N,) of D for the hardest braking from the plan: D ramped from
+        the applied D down to D_min at the rate bound (δ and v_θ as planned: ω = 0)."""
+        D = np.maximum(self.u_prev[0] - self._ramp, self.params.D_min)
+        dD = np.empty_like(D)
+        dD[0] = D[0] - self.u_prev[0]
+        np.subtract(D[1:], D[:-1], out=dD[1:])
+        dD -= self.problem.P_rows[:-1, 10]
+        dD /= self.problem.T_du[0]
+        return dD
+
+    def _rear_values(self, qp, wD: np.ndarray, w: np.ndarray | None = None) -> np.ndarray:
+        """Values (N+1,) of the rear-end rows of ``qp`` (their w-dependent part; the bounds
+        hold the rest) at the input steps ``w`` (N, 3), or at steps of D alone ``wD`` (N,)."""
+        N, nu = self.cfg.N, 3
+        if self.condenser is not None:
+            A = qp.A.reshape(N + 1, qp.row, N * nu)[:, self.problem.dims.ng - 1]
+            return A[:, ::nu] @ wD if w is None else A @ w.ravel()
+        if w is None:
+            w = np.zeros((N, nu))
+            w[:, 0] = wD
+        z, out = np.zeros(qp.A.shape[1]), np.empty(N + 1)
+        for t in range(N):
+            out[t] = qp.C[t, -1] @ z + qp.D[t, -1] @ w[t]
+            z = qp.A[t] @ z + qp.B[t] @ w[t] + qp.b[t]
+        out[N] = qp.C[N, -1] @ z
+        return out
+
+    def _within_reach(self, qp) -> np.ndarray | None:
+        """Raise each rear-end bound of ``qp`` that the hardest braking cannot meet to what
+        it reaches (module notes); returns the bounds as given if one was raised, else None."""
+        if self.condenser is not None:
+            ub = qp.ubA.reshape(self.cfg.N + 1, qp.row)[:, self.problem.dims.ng - 1]
+        else:
+            ub = qp.ug[:, -1]
+        reach = self._rear_values(qp, self._braking_steps())
+        if not (reach > ub).any():
+            return None
+        orig = ub.copy()
+        np.maximum(ub, reach, out=ub)
+        return orig
 
     def step(self, state6: np.ndarray, t: float, ctx: Context) -> StepResult:
         """One control step from the measured plant state ``[X, Y, φ, v_x, v_y, ω]``."""
@@ -93,7 +152,7 @@ class MpccController(RecedingHorizonController):
             self.problem.P_rows[:, P_FRIC] = tight.friction_margin
         xbar, ubar = self.xbar.copy(), self.ubar.copy()
         worst, qp_ms, build_ms, iters, sol = QpStatus.SOLVED, 0.0, 0.0, 0, None
-        solver_ms = 0.0
+        solver_ms, relaxed = 0.0, 0
         self.solver.advance()  # a new control step: warm starts move one stage
         condenser = self.condenser
         for k in range(cfg.sqp_passes):
@@ -104,6 +163,7 @@ class MpccController(RecedingHorizonController):
                     self.gp_layer.mean_rows(xbar, ubar, self.u_prev)
             if condenser is not None:
                 qp = condenser.build(xbar, ubar, self.u_prev, frame, ctx.s_ref, margin, s_max)
+                orig = self._within_reach(qp)
                 build_ms += 1e3 * (clock() - tb)
                 ty = clock()
                 yield
@@ -111,6 +171,7 @@ class MpccController(RecedingHorizonController):
                 sol = self.solver.solve_condensed(qp)
             else:
                 qp = self.problem.build(xbar, ubar, self.u_prev, frame, ctx.s_ref, margin, s_max)
+                orig = self._within_reach(qp)
                 build_ms += 1e3 * (clock() - tb)
                 sol = self.solver.solve(qp)
             ty = clock()
@@ -122,14 +183,21 @@ class MpccController(RecedingHorizonController):
             worst = max(worst, sol.status)
             if sol.status != QpStatus.SOLVED:
                 break
+            slack = sol.slack
+            if orig is not None:  # the plan's violation of the bound as given, reported
+                relaxed, slack = 1, sol.slack.copy()
+                slack[:, -1] = np.maximum(self._rear_values(qp, None, sol.u) - orig, 0.0)
             dxi = sol.x * self.problem.T_xi  # the state step in physical units (unscale)
             xbar[:, :NX] += dxi[:, :NX]
             ubar += dxi[1:, NX:]
         self.last_qp, self.last_solution = qp, sol
-        u = slack = None
+        self.counters["rear_within_reach"] += relaxed
+        u = None
         if worst == QpStatus.SOLVED and self._admissible(ubar[0]):
             self.xbar, self.ubar = xbar, ubar
-            u, slack = ubar[0], sol.slack
+            u = ubar[0]
+        else:
+            slack = None
         return self._result(t, t_start + away, worst, u, slack, errors, tight, margin,
                             (qp_ms, build_ms, iters, gp_ms), state_cov=ctx.state_cov,
                             qp_solver_ms=solver_ms)

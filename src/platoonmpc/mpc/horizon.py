@@ -283,7 +283,8 @@ class RecedingHorizonController:
         self._saturated = 0                 # capped σ entries of this step
         self.counters = {"qp_failures": 0, "fallback_shifted": 0, "fallback_brake": 0,
                          "slack_events": 0, "plan_resets": 0, "cov_saturations": 0,
-                         "gp_distrust_steps": 0, "gp_distrust_episodes": 0}
+                         "gp_distrust_steps": 0, "gp_distrust_episodes": 0,
+                         "rear_within_reach": 0}
 
     def step_phases(self, state6: np.ndarray, t: float, ctx: Context):
         """:meth:`step` as a generator over its phases (module notes), returning the

@@ -26,9 +26,12 @@ RTI freezes the lane slab's normal and borders and the friction row's ``κ`` at 
 Constraints: dynamics (eqs. 3, 9, 10, with the optional GP residual mean), boxes on
 ``v_x`` and ``u`` and on ``Δu`` (III-B.1), lane slab ``lo(s) − σ ≤ e_c ≤ hi(s) + σ``
 (III-B.2, corridor tightened by the body margin and ``Δ_lat``), friction polygon
-``h_jᵀ [a_x, κ(s) v_x²] ≤ μ g cos(π/n_f) + σ`` (III-B.4) and rear end ``s ≤ s_max + σ``
-(III-B.3). With ``cfg.gp.enabled`` the GP mean is in the dynamics and the uncertainty
-layer tightens the lane and rear rows from the warm-start trajectory, as in the RTI.
+``h_jᵀ [a_x, κ(s) v_x²] ≤ μ g cos(π/n_f) + σ`` (III-B.4) and rear end
+``s + e_l / (1 − κ e_c) ≤ s_max + σ`` (III-B.3, eq. 13: the car's own curvilinear
+position, :func:`~platoonmpc.mpc.stage.ego_progress`); unlike the RTI controller it does
+not raise a rear-end bound to the hardest braking's reach (its module notes). With
+``cfg.gp.enabled`` the GP mean is in the dynamics and the uncertainty layer tightens the
+lane and rear rows from the warm-start trajectory, as in the RTI.
 """
 
 from __future__ import annotations
@@ -44,7 +47,7 @@ from ..vehicle.params import G, VehicleParams
 from .horizon import Context, RecedingHorizonController, StepResult
 from .model import NU, NX, Residual, augmented_step, longitudinal_accel_expr
 from .settings import MpccConfig
-from .stage import n_rows
+from .stage import ego_progress, n_rows
 
 log = logging.getLogger(__name__)
 EXTENSION_M = 200.0  # straight extension of open references beyond their ends [m]
@@ -182,7 +185,8 @@ class NmpcProblem:
         ay = ref[3] * x[3] ** 2
         th = 2 * np.pi * np.arange(nf) / nf
         fric = ca.DM(np.cos(th)) * ax + ca.DM(np.sin(th)) * ay - sig[1:1 + nf]
-        rear = x[6] - sig[-1]
+        # eq. (13)'s μ_s,ego: the car's own curvilinear position (stage.ego_progress)
+        rear = ego_progress(x[6], e_c, e_l, ref[3], cfg.gp.min_denominator) - sig[-1]
         return ca.Function("nmpc_stage", [x, u_prev, u, sig, sref, marg, off, wf],
                            [cost, lane, fric, rear])
 

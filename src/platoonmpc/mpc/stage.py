@@ -15,7 +15,8 @@ Per stage, from the linearisation point and the path parameters, the function re
   the errors linearised around ``x̄_t``, heading error ``e_φ = ψ − Φ(s)`` likewise,
   progress ``q_S (s − s_ref)²``, yaw rate, input weight R on ``u_{t−1}``;
 * general rows ``C_t ξ + D_t Δu`` in ``[lg, ug]``: the lane slab (III-B.2), the
-  friction polygon (III-B.4) and the rear-end bound (III-B.3).
+  friction polygon (III-B.4) and the rear-end bound (III-B.3, eq. 13) on the car's own
+  curvilinear position (:func:`ego_progress`), linearised like the others.
 
 **GP mean.** Besides an optional symbolic ``residual`` (embedded and differentiated), every
 stage adds the GP mean linearised at its point, B_d (μ̄_t + J̄_t (z − z̄_t)) with
@@ -99,6 +100,23 @@ def path_errors(p, s, s0, r0, phi0, kappa):
     r = r0 + t0 * ds + 0.5 * kappa * n0 * ds**2
     d = p - r
     return ca.dot(n, d), ca.dot(t, d), phi
+
+
+def ego_progress(s, e_c, e_l, kappa, min_denominator: float):
+    """Curvilinear position of the car itself, ``s + e_l / (1 − κ e_c)`` [m] (III-B.3).
+
+    The projection onto the path of the position ``p`` whose lag to the progress state
+    ``s`` is ``e_l`` (to first order on the local arc: ∂/∂p = τ / (1 − κ e_c), ∂/∂s = 0 at
+    e_l = 0), the denominator clamped at ``min_denominator`` as in eq. (13), whose
+    σ²_s,ego = τᵀ Σ^xy τ / (1 − κ e_c)² is the variance of exactly this quantity. It is
+    μ_s,ego of the rear-end chance constraint: the bound holds the car, not the virtual
+    progress ``s``. On ``s`` alone the row let a car whose braking was saturated keep ``s``
+    at the bound while its position ran ahead of it, the violation paid as lag error
+    ``q_l e_l²``, which the QP then bought back by steering — lengthening the car's path
+    and braking with the front tyres' side force — to the lane edge (reliability campaign,
+    tests/sim/test_reliability_cases.py).
+    """
+    return s + e_l / ca.fmax(1 - kappa * e_c, min_denominator)
 
 
 def cruise_speed(cfg: MpccConfig) -> float:
@@ -267,9 +285,10 @@ class StageData:
             rows.append(hj)
             lo.append(-ca.inf)
             hi.append(a_lim - abs(np.cos(th)) * fm - at0(hj))
-        rows.append(xs[6])
+        s_ego = ego_progress(xs[6], e_c, e_l, P[P_KAP], cfg.gp.min_denominator)
+        rows.append(s_ego)
         lo.append(-ca.inf)
-        hi.append(P[P_SMAX] - x[6])
+        hi.append(P[P_SMAX] - at0(s_ego))
         gexp = ca.vertcat(*rows)
         C_s = at0(ca.jacobian(gexp, dxi)) @ Txi
         D_s = at0(ca.jacobian(gexp, ddw)) @ Tdu
