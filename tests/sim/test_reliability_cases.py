@@ -4,6 +4,8 @@ Each case is the campaign's spec with the axis values of the failed row (they ar
 campaign's own parameters, so the run is the campaign's run exactly).
 """
 
+import pytest
+
 from platoonmpc.campaign.axes import apply_axes
 from platoonmpc.campaign.spec import load_spec
 from platoonmpc.sim.outcome import run_metrics
@@ -64,36 +66,36 @@ def test_radar_only_followers_do_not_rush_to_close_a_gap_gp_on():
 # on the radar track behind a predecessor that brakes, speeds up and brakes again
 
 
-def test_a_plan_braked_to_a_stop_does_not_keep_the_stop_gp_off_a():
-    """Car 4's plan, braked to a stop by the end of its horizon at 10.2 s, kept that stop
-    for 1 s (last node at 0.12–0.16 m/s, D −0.62) while the car drove on at D up to 0.71:
-    the friction rows' braking facet at the last node, linearised at the foot of the
-    brake fade (18 m/s² per m/s), allowed it no more than 0.5 m/s, and the plan made up for
-    the stop it could not undo. When car 3 braked again the car was 5 m too close and
-    5.2 m/s faster, its braking saturated, and the rear-end row, on the progress s, let s
-    stay at the bound with the car 2–3 m ahead of it as lag error, which the plan bought
-    back by steering (planned δ up to 0.5 rad): δ up to 0.22 rad, 0.76 m off centre, 4
-    lane-violation steps, min CoG gap 7.9 m. The friction rows now take eq. (1)'s traction
-    law without the fade (mpc/stage.py ``friction_accel``); the rear-end row is on the
-    car's own curvilinear position (``ego_progress``), raised to what the hardest braking
-    reaches (mpc/controller.py, "Rear-end rows within reach")."""
-    m = _run({"cars": 5, "seed": 152619948, "gp": False, "loss": 0.3406137979140069,
-              "burst_s": 0.0, "latency_s": 0.19971074471625938, "outage_start_s": 6.0,
-              "mass_spread": 0.2, "tyre_spread": 0.15, "radar_noise": 2.3692223272977446})
-    assert m["collisions"] == 0
-    assert m["lane_violations"] == 0
-    assert m["qp_failures"] == 0
-    assert m["contouring_max_m"] < 0.3
-    assert m["min_gap_cog_m"] > 10.0
+_STOPPED_TAIL_DRAWS = {
+    # Car 4's plan, braked to a stop by the end of its horizon at 10.2 s, kept that stop
+    # for 1 s (last node at 0.12–0.16 m/s, D −0.62) while the car drove on at D up to
+    # 0.71: the friction rows' braking facet at the last node, linearised at the foot of
+    # the brake fade (18 m/s² per m/s), allowed it no more than 0.5 m/s, and the plan made
+    # up for the stop it could not undo. When car 3 braked again the car was 5 m too close
+    # and 5.2 m/s faster, its braking saturated, and the rear-end row, on the progress s,
+    # let s stay at the bound with the car 2–3 m ahead of it as lag error, which the plan
+    # bought back by steering (planned δ up to 0.5 rad): δ up to 0.22 rad, 0.76 m off
+    # centre, 4 lane-violation steps, min CoG gap 7.9 m.
+    "a": {"cars": 5, "seed": 152619948, "gp": False, "loss": 0.3406137979140069,
+          "burst_s": 0.0, "latency_s": 0.19971074471625938, "outage_start_s": 6.0,
+          "mass_spread": 0.2, "tyre_spread": 0.15, "radar_noise": 2.3692223272977446},
+    # The same in another draw: the plan's last node held at 0.49–0.62 m/s with D = −1
+    # for 1.3 s while the car went to full throttle (10.5 → 13.2 m/s) towards car 3
+    # braking again; then the swerve: 0.87 m off centre, 6 lane-violation steps, min CoG
+    # gap 7.6 m.
+    "b": {"cars": 5, "seed": 1887113173, "gp": False, "loss": 0.27730925902428394,
+          "burst_s": 0.0, "latency_s": 0.4251025010098169, "outage_start_s": 6.0,
+          "mass_spread": 0.2, "tyre_spread": 0.15, "radar_noise": 2.4382535969289303},
+}
 
 
-def test_a_plan_braked_to_a_stop_does_not_keep_the_stop_gp_off_b():
-    """The same in another draw: the plan's last node held at 0.49–0.62 m/s with D = −1
-    for 1.3 s while the car went to full throttle (10.5 → 13.2 m/s) towards car 3 braking
-    again; then the swerve: 0.87 m off centre, 6 lane-violation steps, min CoG gap 7.6 m."""
-    m = _run({"cars": 5, "seed": 1887113173, "gp": False, "loss": 0.27730925902428394,
-              "burst_s": 0.0, "latency_s": 0.4251025010098169, "outage_start_s": 6.0,
-              "mass_spread": 0.2, "tyre_spread": 0.15, "radar_noise": 2.4382535969289303})
+@pytest.mark.parametrize("draw", sorted(_STOPPED_TAIL_DRAWS))
+def test_a_plan_braked_to_a_stop_does_not_keep_the_stop_gp_off(draw):
+    """Two GP-off draws (comments of ``_STOPPED_TAIL_DRAWS``). The friction rows now take
+    eq. (1)'s traction law without the fade (mpc/stage.py ``friction_accel``); the
+    rear-end row is on the car's own curvilinear position (``ego_progress``), raised to
+    what the hardest braking reaches (mpc/controller.py, "Rear-end rows within reach")."""
+    m = _run(_STOPPED_TAIL_DRAWS[draw])
     assert m["collisions"] == 0
     assert m["lane_violations"] == 0
     assert m["qp_failures"] == 0
