@@ -182,9 +182,9 @@ def plant_rhs(p: PlantParams, z, u, w, e=CALM):
 
 RK4_RESOLVED = 1.0
 """Bound on ρ h, ρ the plant's fastest rate [1/s] and h the RK4 step: at ρ h = 1 the
-classical RK4 map of the fastest mode is within 0.9 % of e^{−ρh} for a real mode (and
-within 2 % in modulus for an oscillatory one), and 2.8× inside the method's stability
-limit (ρ h ≈ 2.79 on the real axis, 2.83 on the imaginary)."""
+classical RK4 map of the fastest mode is within 2 % of e^{−ρh} for a real mode (0.375
+against 0.368) and within 0.7 % in modulus for an oscillatory one, and 2.8× inside the
+method's stability limit (ρ h ≈ 2.79 on the real axis, 2.83 on the imaginary)."""
 
 
 @lru_cache(maxsize=64)
