@@ -9,8 +9,11 @@ from the previous primal-dual pair; solutions are polished.
 
 from __future__ import annotations
 
+import ctypes
 import signal
 import time
+import warnings
+from typing import Callable
 
 import numpy as np
 import osqp
@@ -23,6 +26,56 @@ from .ocp import OcpDims, OcpQp, QpSolution, QpStatus
 _STATUS = {osqp.SolverStatus.OSQP_SOLVED: QpStatus.SOLVED,
            osqp.SolverStatus.OSQP_SOLVED_INACCURATE: QpStatus.INACCURATE,
            osqp.SolverStatus.OSQP_MAX_ITER_REACHED: QpStatus.INACCURATE}
+
+
+def _interrupt_flag() -> Callable[[], int] | None:
+    """OSQP's record of a Ctrl-C during its last solve (``osqp_is_interrupted``), or None.
+
+    OSQP's C library installs its own SIGINT handler for the length of every solve and
+    keeps what it saw in a flag that the next solve resets; the Python module does not
+    expose it, but its extension exports the C function.
+    """
+    try:
+        from osqp import ext_builtin
+
+        flag = ctypes.CDLL(ext_builtin.__file__).osqp_is_interrupted
+    except (ImportError, OSError, AttributeError):
+        return None
+    flag.restype, flag.argtypes = ctypes.c_int, []
+    return flag
+
+
+_FLAG = _interrupt_flag()
+_warned = False
+
+
+def solve_heeding_sigint(prob: osqp.OSQP):
+    """``prob.solve()`` that hands a Ctrl-C OSQP consumed on to the process's handler.
+
+    OSQP listens for SIGINT during a solve and swallows it: inside its ADMM loop it stops
+    with status ``OSQP_SIGINT``; in its set-up of the iteration, its last termination
+    check or its polishing it finishes the solve with an ordinary status and the signal
+    is simply lost (a Ctrl-C to ``bench`` was then ignored and the command exited 0).
+    So the solve is finished (repeated after an interrupted ADMM loop) and SIGINT is
+    raised again once OSQP's handler is gone: a closed loop then stops at its next step
+    (:mod:`platoonmpc.interrupt`), anything else gets :class:`KeyboardInterrupt`.
+    """
+    global _warned
+    res = prob.solve(raise_error=False)
+    if _FLAG is None:  # an OSQP build without the exported flag: only the status tells
+        if not _warned:
+            _warned = True
+            warnings.warn("OSQP's interrupt flag is not exported by this osqp build: a "
+                          "Ctrl-C during an OSQP solve outside its ADMM loop is lost",
+                          RuntimeWarning, stacklevel=2)
+        seen = res.info.status_val == osqp.SolverStatus.OSQP_SIGINT
+    else:
+        seen = bool(_FLAG())
+    if seen:
+        while res.info.status_val == osqp.SolverStatus.OSQP_SIGINT:
+            res = prob.solve(raise_error=False)  # (a further Ctrl-C here: solved again)
+        signal.raise_signal(signal.SIGINT)
+    return res
 
 
 class OsqpSolver(QpSolver):
@@ -173,11 +226,4 @@ class OsqpSolver(QpSolver):
             self._prob = prob
         else:
             self._prob.update(q=self._q, l=self._l, u=self._u, Px=Px, Ax=Ax)
-        res = self._prob.solve(raise_error=False)
-        if res.info.status_val == osqp.SolverStatus.OSQP_SIGINT:
-            # OSQP listens for Ctrl-C during a solve and consumes it: finish this step's
-            # QP, then hand the signal on to the process's handler (a closed loop then
-            # stops at its next step, platoonmpc.interrupt; otherwise KeyboardInterrupt)
-            res = self._prob.solve(raise_error=False)
-            signal.raise_signal(signal.SIGINT)
-        return res
+        return solve_heeding_sigint(self._prob)
