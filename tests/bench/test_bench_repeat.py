@@ -27,3 +27,19 @@ def test_one_round_has_no_run_lists_and_bad_repeat_is_an_error():
     assert "realtime_factor_runs" not in res["platoon"][0] and res["repeat"] == 1
     with pytest.raises(ValueError, match="repeat must be in 1..20"):
         run_bench_platoon(cars=(2,), duration_s=1.0, repeat=0)
+
+
+def test_every_run_is_bracketed_by_the_host_probe_and_its_relative_speed_is_reported():
+    res = run_bench_platoon(cars=(2, 3), duration_s=1.0, repeat=2)
+    probes = [p for row in res["platoon"] for p in row["host_probe_ms_runs"]]
+    assert all(0 < p < 1e3 for p in probes)
+    for row in res["platoon"]:
+        # 1 for the fastest probe of all runs, the ratio to it for the others
+        assert row["host_speed_runs"] == pytest.approx(
+            [min(probes) / p for p in row["host_probe_ms_runs"]])
+        assert all(0 < h <= 1 for h in row["host_speed_runs"])
+    assert max(h for row in res["platoon"] for h in row["host_speed_runs"]) == 1.0
+    from platoonmpc.sim.bench_platoon import format_platoon
+    text = format_platoon(res)
+    assert "2 cars, every round's RT factor @ host speed: " in text
+

@@ -8,10 +8,16 @@ the metrics computed afterwards are timed separately; also per CPU second of thi
 process, which a busy machine does not inflate), every car's controller step
 (median / p99 after the first ``WARMUP_STEPS`` steps, pooled over the cars), the wall
 cost per car and step, and the followers' step while the rear-end rows are active.
+
+A shared host's speed drifts (on the 2-core VM of the README by up to 2× within a
+minute, idle or not): every row is bracketed by :func:`host_probe_ms`, a fixed workload
+of the loop's kind (Python floats, small NumPy arrays, a dict), so that a slow run can be
+told from a slow host. The probe is reported, never used to correct a factor.
 """
 
 from __future__ import annotations
 
+import math
 import os
 import time
 
@@ -25,6 +31,33 @@ CARS = (5, 10, 20, 50, 100)
 SCENARIO = "plf-speed-change"
 WARMUP_STEPS = 5
 QUICK_DURATION_S = 3.0
+
+
+_PROBE_ARRAY = np.linspace(0.0, 1.0, 41)
+
+
+def _probe_workload() -> float:
+    acc, d = 0.0, {}
+    for i in range(400):
+        b = _PROBE_ARRAY * (1.0 + 1e-3 * i)
+        acc += float(b[i % 41]) + math.sin(acc * 1e-3)
+        d[i & 15] = acc
+    return acc
+
+
+def host_probe_ms(reps: int = 7) -> float:
+    """Wall time [ms] of a fixed workload like the loop's Python (the fastest of ``reps``:
+    ≈ 0.3 ms on the README's VM in its fast phases, ≈ 0.5 in its slow ones).
+
+    Measured on that VM around 12 interleaved 5-car rows: the rows' real-time factor
+    times the probe stayed within 16.2–19.9 while both moved by ≈ 1.5×, so a row's
+    factor and the probe around it move together."""
+    best = math.inf
+    for _ in range(int(reps)):
+        t0 = time.perf_counter()
+        _probe_workload()
+        best = min(best, time.perf_counter() - t0)
+    return 1e3 * best
 
 
 def pin_to_one_core() -> int | None:
@@ -46,9 +79,11 @@ def bench_platoon_row(cars: int, duration_s: float, gp: bool = False,
         scenario={"duration_s": duration_s, "platoon": {"cars": cars},
                   "sensing": {} if sensing else None},
         controller={"gp": {"enabled": gp}})
+    probe_before = host_probe_ms()
     t0 = time.perf_counter()
     res = simulate(run, progress=False)
     setup_s = time.perf_counter() - t0 - res.wall_s
+    probe_ms = 0.5 * (probe_before + host_probe_ms())
     t1 = time.perf_counter()
     m = run_metrics(res, run)
     metrics_s = time.perf_counter() - t1
@@ -70,7 +105,7 @@ def bench_platoon_row(cars: int, duration_s: float, gp: bool = False,
             "following_step_ms_p99": float(np.percentile(following, 99)) if following.size else None,
             "loop_ms_per_car_step": 1e3 * res.wall_s / (n_steps * cars),
             "sim_s": res.sim_s, "wall_s": res.wall_s, "setup_s": setup_s,
-            "metrics_s": metrics_s, "collisions": m["collisions"],
+            "metrics_s": metrics_s, "host_probe_ms": probe_ms, "collisions": m["collisions"],
             "qp_failures": m["qp_failures"], "gp": gp}
 
 
@@ -84,6 +119,9 @@ def run_bench_platoon(cars=CARS, quick: bool = False, duration_s: float = 60.0,
     ``realtime_factor_runs`` and the best in ``realtime_factor_best``; the cost per car and
     step relative to the first size is taken within each round (``per_car_cost_vs_first``
     and ``per_car_cpu_vs_first`` the medians over the rounds, each round's in ``…_runs``).
+    Every run's :func:`host_probe_ms` is in ``host_probe_ms_runs`` and, as the host's
+    relative speed (the fastest probe of all runs over the run's: 1 at the host's best,
+    0.5 at half its speed), in ``host_speed_runs``.
     """
     if not 1 <= int(repeat) <= 20:
         raise ValueError(f"repeat must be in 1..20, got {repeat!r}")
@@ -94,6 +132,7 @@ def run_bench_platoon(cars=CARS, quick: bool = False, duration_s: float = 60.0,
         for r in rows:
             r["per_car_cost_vs_first"] = r["loop_ms_per_car_step"] / base
             r["per_car_cpu_vs_first"] = r["loop_cpu_ms_per_car_step"] / base_cpu
+    fastest = min(r["host_probe_ms"] for rnd in rounds for r in rnd)
     rows = []
     for k in range(len(cars)):
         runs = sorted((rnd[k] for rnd in rounds), key=lambda r: r["realtime_factor"])
@@ -101,6 +140,8 @@ def run_bench_platoon(cars=CARS, quick: bool = False, duration_s: float = 60.0,
         if repeat > 1:
             row["realtime_factor_runs"] = [rnd[k]["realtime_factor"] for rnd in rounds]
             row["realtime_factor_best"] = runs[-1]["realtime_factor"]
+            row["host_probe_ms_runs"] = [rnd[k]["host_probe_ms"] for rnd in rounds]
+            row["host_speed_runs"] = [fastest / p for p in row["host_probe_ms_runs"]]
             for key in ("per_car_cost_vs_first", "per_car_cpu_vs_first"):
                 vals = [rnd[k][key] for rnd in rounds]
                 row[f"{key}_runs"] = vals
@@ -117,7 +158,7 @@ def run_bench_platoon(cars=CARS, quick: bool = False, duration_s: float = 60.0,
 
 def format_platoon(res: dict) -> str:
     """Plain-text table of :func:`run_bench_platoon` (with rounds, the best run's factor
-    too)."""
+    too, and a line per size: every round's factor @ the host's relative speed)."""
     best = res.get("repeat", 1) > 1
     lines = [f"{'cars':>5s} {'RT factor':>10s} " + (f"{'RT best':>8s} " if best else "")
              + f"{'RT (CPU)':>9s} {'step med':>9s} {'step p99':>9s} "
@@ -132,5 +173,8 @@ def format_platoon(res: dict) -> str:
                      f"{r['step_ms_p99']:9.3f} {f_med or float('nan'):10.3f} "
                      f"{f_p99 or float('nan'):10.3f} {r['loop_ms_per_car_step']:17.3f} "
                      f"{r['loop_cpu_ms_per_car_step']:16.3f} {r['per_car_cpu_vs_first']:8.2f}")
+    for r in res["platoon"] if best else ():
+        lines.append(f"{r['cars']:5d} cars, every round's RT factor @ host speed: " + " ".join(
+            f"{f:.1f}@{h:.2f}" for f, h in zip(r["realtime_factor_runs"], r["host_speed_runs"])))
     lines.append(res["note"])
     return "\n".join(lines)
