@@ -14,6 +14,7 @@ from platoonmpc.platoon.graph import (
     ROW_SUM_TOL,
     TOPOLOGIES,
     GraphConfig,
+    NeighbourWeights,
     PlatoonGraph,
     Topology,
     make_graph,
@@ -173,6 +174,30 @@ def test_reference_rejects_bad_input():
     g = graph("tpf")
     with pytest.raises(ValueError, match="1-D array of the same length"):
         progress_reference(3, g.W[3], {1: S[1], 2: S[2][:2]}, D0)
+
+
+def test_kept_weights_are_progress_reference_on_every_set_present():
+    """A car's NeighbourWeights keeps the weights of each set of neighbours present: the
+    same numbers as progress_reference afresh, in any order of sets, and the same
+    errors every time (a set that failed is not kept)."""
+    g = graph("a2a")
+    kept = NeighbourWeights(1, g.W[1])
+    sets = [{0: S[0], 2: S[2], 3: S[3]}, {0: S[0], 2: S[2]}, {2: S[2]}, {}, {3: S[3]},
+            {0: S[0], 2: S[2], 3: S[3]}, {2: S[2]}, {1: S[1]}]
+    for _ in range(2):
+        for heard in sets:
+            got, want = kept.reference(heard, D0), progress_reference(1, g.W[1], heard, D0)
+            if want is None:
+                assert got is None
+            else:
+                np.testing.assert_array_equal(got, want)
+    for _ in range(2):
+        with pytest.raises(ValueError, match="s_neighbours: car indices"):
+            kept.reference({-1: S[0], 2: S[2]}, D0)
+        with pytest.raises(ValueError, match="1-D array of the same length"):
+            kept.reference({0: S[0], 2: S[2][:2]}, D0)
+    assert kept.weights is not g.W[1] and not kept.weights.flags.writeable
+
 
 
 # -- the graph object --------------------------------------------------------------------

@@ -47,6 +47,7 @@ from ..mpc.horizon import Context, StepResult, run_phases
 from ..supervisor.links import LinkMonitor
 from ..supervisor.regime import GapReference, Supervisor, SupervisorConfig
 from ..vehicle.params import VehicleParams
+from .graph import NeighbourWeights
 from .guidance import follower_reference, formation_offset, front_bound, shaped_reference
 from .neighbour import NeighbourPrediction
 from .shared import SHARED
@@ -166,6 +167,7 @@ class Car:
         self.reference = reference
         self.weights = np.asarray(weights, float)
         self.listens = tuple(int(j) for j in np.flatnonzero(self.weights > 0))
+        self._eq2 = NeighbourWeights(self.id, self.weights)  # eq. (2)'s weights, kept
         self.predecessor = predecessor
         self.d0, self.profile = float(d0), profile
         self.tail_std = float(tail_speed_std_mps)
@@ -284,7 +286,7 @@ class Car:
             g = self.gap_ref.step(regime, v_own, self.N + 1,
                                   measured=None if seen is None else seen - s_own)
             gap = float(g[0])
-            s_ref = follower_reference(self.id, regime, self.weights, self.listens, heard,
+            s_ref = follower_reference(self.id, regime, self._eq2, self.listens, heard,
                                        self.predecessor, g, self.d0, track)
             if s_ref is None:  # nothing known ahead: hold the own speed
                 s_ref = s_own + max(v_own, 0.0) * self._horizon

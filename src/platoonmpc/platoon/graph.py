@@ -364,27 +364,68 @@ def progress_reference(i: int, weights: np.ndarray, s_neighbours: Mapping[int, n
     ValueError
         A key outside ``0 … n − 1`` or trajectories of different shapes.
     """
-    if not s_neighbours:
-        return None
-    w_row = np.asarray(weights, dtype=float)
-    keys = [operator.index(j) for j in s_neighbours]
-    if min(keys) < 0 or max(keys) >= w_row.size:  # a negative key would wrap silently
-        raise ValueError(f"s_neighbours: car indices must lie in 0 … {w_row.size - 1} "
-                         f"(got {sorted(keys)})")
-    keys = [j for j in keys if w_row[j] > 0]
-    if not keys:
-        return None
-    js = np.array(keys, dtype=np.intp)
-    w = w_row[js]
-    try:
-        S = np.array([s_neighbours[j] for j in keys], dtype=float)
-    except ValueError:
-        S = None
-    if S is None or S.ndim > 2:
-        shapes = {int(j): np.shape(s_neighbours[j]) for j in js}
-        raise ValueError(f"s_neighbours: every trajectory must be one 1-D array of the "
-                         f"same length (got shapes {shapes})") from None
-    # Σ n_ij s_j + d0 Σ n_ij (j − i) over all nodes at once, the weights renormalised
-    # first (a denormal weight times s would lose its digits before the division)
-    w = w / w.sum()
-    return w @ S + d0 * float(w @ (js - i))
+    return NeighbourWeights(i, weights).reference(s_neighbours, d0)
+
+
+class NeighbourWeights:
+    """Row ``i`` of the weight matrix, ready for eq. (2) every step
+    (:func:`progress_reference`'s work that depends on the weights and on which
+    neighbours are present only, done once per set of neighbours present and kept).
+
+    Parameters
+    ----------
+    i : int
+        The car's index.
+    weights : numpy.ndarray, shape (n,)
+        Row ``i`` of the weight matrix, ``n_ij`` (copied).
+    """
+
+    _KEPT = 64  # sets of neighbours present kept (a car sees few: all, some lost)
+
+    def __init__(self, i: int, weights: np.ndarray):
+        self.i = i
+        self.weights = _read_only(np.array(weights, dtype=float))
+        self._terms: dict[tuple, tuple | None] = {}
+
+    def reference(self, s_neighbours: Mapping[int, np.ndarray], d0: float
+                  ) -> np.ndarray | None:
+        """:func:`progress_reference` of car ``i`` on these weights."""
+        if not s_neighbours:
+            return None
+        present = tuple(s_neighbours)
+        terms = self._terms.get(present)
+        if terms is None and present not in self._terms:
+            terms = self._prepare(present)
+            if len(self._terms) >= self._KEPT:
+                self._terms.clear()
+            self._terms[present] = terms
+        if terms is None:
+            return None
+        keys, w, lag = terms
+        try:
+            S = np.array([s_neighbours[j] for j in keys], dtype=float)
+        except ValueError:
+            S = None
+        if S is None or S.ndim > 2:
+            shapes = {int(j): np.shape(s_neighbours[j]) for j in keys}
+            raise ValueError(f"s_neighbours: every trajectory must be one 1-D array of the "
+                             f"same length (got shapes {shapes})") from None
+        return w @ S + d0 * lag
+
+    def _prepare(self, present: tuple):
+        """``(keys, w, Σ_j w_j (j − i))`` of the neighbours present with a positive
+        weight, ``w`` renormalised over them; None when there is none."""
+        w_row = self.weights
+        keys = [operator.index(j) for j in present]
+        if min(keys) < 0 or max(keys) >= w_row.size:  # a negative key would wrap silently
+            raise ValueError(f"s_neighbours: car indices must lie in 0 … {w_row.size - 1} "
+                             f"(got {sorted(keys)})")
+        keys = [j for j in keys if w_row[j] > 0]
+        if not keys:
+            return None
+        js = np.array(keys, dtype=np.intp)
+        # Σ n_ij s_j + d0 Σ n_ij (j − i) over all nodes at once, the weights renormalised
+        # first (a denormal weight times s would lose its digits before the division)
+        w = w_row[js]
+        w = _read_only(w / w.sum())
+        return tuple(keys), w, float(w @ (js - self.i))

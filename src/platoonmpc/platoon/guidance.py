@@ -28,12 +28,12 @@ from __future__ import annotations
 import numpy as np
 
 from ..comm.message import Regime
-from .graph import progress_reference
+from .graph import NeighbourWeights
 
 __all__ = ["follower_reference", "front_bound", "formation_offset", "shaped_reference"]
 
 
-def follower_reference(car_id: int, regime: Regime, weights: np.ndarray, listens, heard: dict,
+def follower_reference(car_id: int, regime: Regime, weights, listens, heard: dict,
                        predecessor: int, gap: np.ndarray, d0: float, track) -> np.ndarray | None:
     """Progress reference [m] over the horizon, or None when nothing is known ahead.
 
@@ -44,6 +44,9 @@ def follower_reference(car_id: int, regime: Regime, weights: np.ndarray, listens
 
     Parameters
     ----------
+    weights : ndarray (n,) or NeighbourWeights
+        Row ``car_id`` of the weight matrix, or that row prepared once
+        (:class:`~.graph.NeighbourWeights`, a car's every step).
     heard : dict
         Re-aligned neighbour predictions (:class:`~.neighbour.NeighbourPrediction`) by
         sender, already checked for plausibility.
@@ -55,8 +58,10 @@ def follower_reference(car_id: int, regime: Regime, weights: np.ndarray, listens
     pred = heard.get(predecessor)
     if regime == Regime.OPERATIONAL:
         own = formation_offset(heard, predecessor, float(gap[0]), d0)
-        ref = progress_reference(car_id, weights, {j: heard[j].s + heard[j].formation_offset_m
-                                                   for j in listens if j in heard}, d0)
+        if not isinstance(weights, NeighbourWeights):
+            weights = NeighbourWeights(car_id, weights)
+        ref = weights.reference({j: heard[j].s + heard[j].formation_offset_m
+                                 for j in listens if j in heard}, d0)
         if ref is not None:
             return ref - own - (gap - gap[0])
     if regime != Regime.ACC and pred is not None:
