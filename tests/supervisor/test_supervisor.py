@@ -41,6 +41,21 @@ def test_link_grades_follow_consecutive_misses_and_ratio():
     assert mon2.quality(0) == LinkQuality.POOR
 
 
+def test_window_ratio_is_the_window_count_over_its_length():
+    """The delivery ratio kept step by step is the window's count of fresh periods over
+    its length, exactly, while it fills and after (random losses on two links)."""
+    rng = np.random.default_rng(3)
+    mon = LinkMonitor([0, 2], TS, window_s=0.7)
+    seen = {0: [], 2: []}
+    for k in range(60):
+        heard = {j for j in (0, 2) if rng.random() < 0.6}
+        _feed(mon, [heard], t0=k * TS)
+        for j in (0, 2):
+            seen[j].append(j in heard)
+            window = seen[j][-mon.n_window:]
+            assert mon.ratio(j) == sum(window) / len(window)
+
+
 def test_transition_table_with_hysteresis_and_dwell():
     cfg = SupervisorConfig(upgrade_dwell_s=3.0, min_dwell_s=1.0)
     mon = LinkMonitor([0, 2], TS, window_s=cfg.window_s)

@@ -296,10 +296,9 @@ class PredecessorEstimator:
             raise ValueError("sigma_v is required with v")
         rv = max(max(float(sigma_v), self.cfg.v2v_min_sigma_v_mps) ** 2, _R_FLOOR)
         rs = max(rs, _R_FLOOR)
-        if self._nis(float(s), float(v), rs, rv) > self._gate2:
+        if self._update(float(s), float(v), rs, rv, gate=self._gate2) > self._gate2:
             self.v2v_rejected += 1
             return False
-        self._update(float(s), float(v), rs, rv)
         self.v2v_accepted += 1
         return True
 
@@ -337,8 +336,8 @@ class PredecessorEstimator:
             if key[0] < 1 or not key[1] > 0:
                 raise ValueError(f"need n_nodes >= 1 and Ts > 0, got {n_nodes!r}, {Ts!r}")
             t1 = np.arange(key[0]) * key[1]
-            tau = self._horizons[key] = (t1, t1 * t1, t1 ** 3 / 3.0)
-        t1, t2, t3 = tau
+            tau = self._horizons[key] = (t1, t1 * t1, self._q * (t1 ** 3 / 3.0))
+        t1, t2, qt3 = tau
         s = self._s + self._v * t1
         a = self.decel_ + self.cfg.decel_deadband_mps2
         if self.cfg.braking_preview and a < 0.0 and self._v > 0.0:
@@ -347,7 +346,7 @@ class PredecessorEstimator:
             tt = np.minimum(t1, tb)
             v_end = self._v + a * tb
             s = self._s + self._v * tt + 0.5 * a * tt * tt + v_end * (t1 - tt)
-        var = self._a + 2.0 * self._b * t1 + self._c * t2 + self._q * t3
+        var = self._a + 2.0 * self._b * t1 + self._c * t2 + qt3
         return s, np.sqrt(var)
 
     def predict_now(self) -> tuple[float, float]:
@@ -375,18 +374,17 @@ class PredecessorEstimator:
         self._b = b + c * dt + 0.5 * q * dt2
         self._c = c + q * dt
 
-    def _nis(self, ys: float, yv: float, rs: float, rv: float) -> float:
-        n1, n2 = ys - self._s, yv - self._v
-        s11, s22, b = self._a + rs, self._c + rv, self._b
-        return (s22 * n1 * n1 - 2.0 * b * n1 * n2 + s11 * n2 * n2) / (s11 * s22 - b * b)
-
-    def _update(self, ys: float, yv: float, rs: float, rv: float) -> float:
-        """Kalman update with ``H = I``, ``R = diag(rs, rv)``; returns the NIS."""
+    def _update(self, ys: float, yv: float, rs: float, rv: float,
+                gate: float = math.inf) -> float:
+        """Kalman update with ``H = I``, ``R = diag(rs, rv)``; returns the NIS (normalised
+        innovation squared). A NIS above ``gate`` leaves the filter unchanged."""
         a, b, c = self._a, self._b, self._c
         n1, n2 = ys - self._s, yv - self._v
         s11, s22 = a + rs, c + rv
         det = s11 * s22 - b * b
         nis = (s22 * n1 * n1 - 2.0 * b * n1 * n2 + s11 * n2 * n2) / det
+        if nis > gate:
+            return nis
         # K = P S⁻¹ in closed form; S⁻¹ = [[s22, −b], [−b, s11]] / det.
         k11, k12 = (a * s22 - b * b) / det, (b * s11 - a * b) / det
         k21, k22 = (b * s22 - c * b) / det, (c * s11 - b * b) / det

@@ -146,7 +146,10 @@ class SharedWork:
         horizon = _horizon(int(n_nodes), float(Ts))
         steps = horizon[0] if m == int(n_nodes) else np.arange(m)
         guess = _interp(msg.t_send + msg.dt * steps, float(t_prev) + horizon[1], prev.s)
-        p = self.reconstruct(msg, reference, t_now, Ts, n_nodes, guess, tail_speed_std_mps)
+        # (not through :meth:`reconstruct`'s memo: receivers that share the message and
+        # the basis meet in this one, and a key on the guess's bytes costs more than it saves)
+        p = reconstruct(msg, reference, t_now, Ts, n_nodes, s_guess=guess,
+                        tail_speed_std_mps=tail_speed_std_mps)
         self._after.put(key, (msg, reference, prev, p))
         return p
 

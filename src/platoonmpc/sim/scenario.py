@@ -82,19 +82,7 @@ class SpeedProfile(Frozen):
         With ``stop``, ``stopped_at`` is the time [s] the point came to rest at the stop
         (the caller keeps it: see :meth:`at_stop`); None while it has not.
         """
-        st = self.stop
-        if st is not None:
-            if stopped_at is not None:
-                if t + 1e-9 < stopped_at + st.hold_s:
-                    return 0.0
-                step = st.accel_after * dt
-                return float(min(max(st.v_after, v_now - step), v_now + step))
-            v = self._speed(s_point, v_now, dt, t)
-            # the fastest speed from which the point still stops at s_m at `decel`
-            room = max(st.s_m - s_point, 0.0)
-            v_stop = max(math.sqrt(2.0 * st.decel * room) - 0.5 * st.decel * dt, 0.0)
-            return min(v, v_stop, room / dt)
-        return self._speed(s_point, v_now, dt, t)
+        return self.advance(s_point, v_now, dt, t, stopped_at)[1]
 
     def preview(self, s_point: float, v_point: float, dt: float, n: int, t: float = 0.0,
                 stopped_at: float | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -104,39 +92,52 @@ class SpeedProfile(Frozen):
         the point will be k steps on. The profile is known in advance, so the leader's
         progress reference previews a coming speed change instead of reacting to the
         position error it leaves behind."""
-        s_out = np.empty(n + 1)
-        v_out = np.empty(n + 1)
         s, v, stop = float(s_point), float(v_point), stopped_at
-        s_out[0], v_out[0] = s, v
+        s_out, v_out = [s], [v]
+        advance = self.advance
         for k in range(1, n + 1):
-            s, v, stop = self.advance(s, v, dt, t + (k - 1) * dt, stop)
-            s_out[k], v_out[k] = s, v
-        return s_out, v_out
+            s, v, stop = advance(s, v, dt, t + (k - 1) * dt, stop)
+            s_out.append(s)
+            v_out.append(v)
+        return np.array(s_out, dtype=float), np.array(v_out, dtype=float)
 
     def advance(self, s_point: float, v_point: float, dt: float, t: float = 0.0,
                 stopped_at: float | None = None) -> tuple[float, float, float | None]:
         """The virtual point one step ``dt`` on from time ``t``: ``(s, v, stopped_at)``
         with the speed held over the step (:meth:`speed`), ``s += v dt``, and
         ``stopped_at`` set to ``t + dt`` when the point comes to rest at the stop."""
-        v = self.speed(s_point, v_point, dt, t, stopped_at)
+        st = self.stop
+        if st is not None and stopped_at is not None:  # resting at the stop, then off
+            if t + 1e-9 < stopped_at + st.hold_s:
+                v = 0.0
+            else:
+                step = st.accel_after * dt
+                v = float(min(max(st.v_after, v_point - step), v_point + step))
+        else:
+            # the profile's target: v0, the ramp past s_change, the latest step begun
+            target, accel = (self.v0, None) if s_point < self.s_change else \
+                (self.v1, self.accel)
+            for later in self.steps:
+                if t + 1e-9 >= later.t_s:
+                    target, accel = later.v, later.accel
+            if accel is None:
+                v = self.v0
+            else:
+                step = accel * dt
+                v = float(min(max(target, v_point - step), v_point + step))
+            if st is not None:
+                # the fastest speed from which the point still stops at s_m at `decel`
+                room = max(st.s_m - s_point, 0.0)
+                v_stop = max(math.sqrt(2.0 * st.decel * room) - 0.5 * st.decel * dt, 0.0)
+                v = min(v, v_stop, room / dt)
         s = s_point + v * dt
-        if stopped_at is None and self.at_stop(s, v):
+        if stopped_at is None and st is not None and self.at_stop(s, v):
             stopped_at = t + dt
         return s, v, stopped_at
 
     def at_stop(self, s_point: float, v_point: float) -> bool:
         """Whether the point has come to rest at the stop (within 1 cm)."""
         return self.stop is not None and v_point <= 1e-9 and s_point >= self.stop.s_m - 0.01
-
-    def _speed(self, s_point: float, v_now: float, dt: float, t: float) -> float:
-        target, accel = (self.v0, None) if s_point < self.s_change else (self.v1, self.accel)
-        for st in self.steps:
-            if t + 1e-9 >= st.t_s:
-                target, accel = st.v, st.accel
-        if accel is None:
-            return self.v0
-        step = accel * dt
-        return float(min(max(target, v_now - step), v_now + step))
 
 
 class LaneChange(Frozen):

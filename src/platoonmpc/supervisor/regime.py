@@ -125,13 +125,13 @@ class Supervisor:
         """The regime the link grades allow now, and why."""
         p = self.predecessor
         q_pred = links.quality(p)
-        if q_pred == LinkQuality.POOR:
+        if q_pred is LinkQuality.POOR:
             return Regime.ACC, f"link {p}->{self.id} poor (missed {links.missed(p)})"
-        bad = [j for j in self.listens if links.quality(j) != LinkQuality.GOOD]
-        if bad:
-            j = bad[0]
-            return Regime.DEGRADED, (f"link {j}->{self.id} {links.quality(j).name.lower()} "
-                                     f"(missed {links.missed(j)}, ratio {links.ratio(j):.2f})")
+        for j in self.listens:  # the first link of eq. (2) that is not good
+            q = q_pred if j == p else links.quality(j)
+            if q is not LinkQuality.GOOD:
+                return Regime.DEGRADED, (f"link {j}->{self.id} {q.name.lower()} "
+                                         f"(missed {links.missed(j)}, ratio {links.ratio(j):.2f})")
         return Regime.OPERATIONAL, "all links good"
 
     def step(self, t: float, links: LinkMonitor) -> Regime:
