@@ -301,6 +301,25 @@ def test_decoding_without_revalidation_equals_the_constructor(n, cov_kind):
     assert back.xy.flags.c_contiguous and back.cov.flags.c_contiguous
 
 
+def test_zero_covariance_decoding_tests_every_position():
+    """Without the GP the decoder's fast path reads the positions straight from the
+    payload: the largest finite ones decode to the constructor's message, a NaN or an
+    infinity anywhere, also next to an opposite infinity, is named."""
+    huge = np.full((21, 2), 1.5e308)
+    huge[::2] *= -1.0
+    huge[0] = 1.7e308
+    args = (4, 9, 3.2, 0.1, 4.75, 1.9, 1, huge, np.zeros((21, 2, 2)))
+    assert V2VMessage.from_bytes(V2VMessage(*args).to_bytes()) == V2VMessage(*args)
+    good = V2VMessage(*args[:7], np.ones((21, 2)), np.zeros((21, 2, 2))).to_bytes()
+    for bad in ([np.nan], [np.inf], [-np.inf], [np.inf, -np.inf]):
+        wire = bytearray(good)
+        for k, v in enumerate(bad):
+            wire[48 + 8 * (5 + k):56 + 8 * (5 + k)] = struct.pack("<d", v)
+        wire[-4:] = struct.pack("<I", zlib.crc32(wire[:-4]))
+        with pytest.raises(MessageError, match="xy: non-finite position at node 2"):
+            V2VMessage.from_bytes(bytes(wire))
+
+
 def test_decoding_copies_out_of_a_mutable_buffer():
     m = make(5)
     buf = bytearray(m.to_bytes())

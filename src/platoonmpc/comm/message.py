@@ -68,6 +68,7 @@ MIN_NODES, MAX_NODES = 2, 1000
 _HEADER = struct.Struct("<4sBBHIHHddffff")
 _CRC = struct.Struct("<I")
 _F32 = struct.Struct("<f")
+_F8 = np.dtype("<f8")             # the wire's positions and covariances
 _PER_NODE = 5 * 8                 # xy (2) and the covariance's unique entries (3), f64
 _TOL = 1e-9                       # relative tolerance of the symmetry and PSD checks
 _IU = (np.array([0, 0, 1]), np.array([0, 1, 1]))   # (xx, xy, yy) of a 2×2 block
@@ -263,13 +264,12 @@ class V2VMessage:
         if reserved != 0:
             raise MessageError(f"reserved: must be 0 in version {MESSAGE_VERSION}, "
                                f"got {reserved}")
-        arr = np.frombuffer(buf, dtype="<f8", count=5 * n, offset=_HEADER.size)
-        u = arr[2 * n:].reshape(n, 3)
-        if (buf[_HEADER.size + 16 * n:end] == _zero_bytes(24 * n) and regime in _REGIME_OF
+        if (buf[_HEADER.size + 16 * n:end].tobytes() == _zero_bytes(24 * n)
+                and regime in _REGIME_OF
                 and _plain_scalars(t_send, dt, length, width, offset, speed)):
             # covariances all +0.0 (no GP): finite and PSD, one shared read-only array
-            xy = arr[:2 * n].reshape(n, 2).copy()  # private: ``data`` may be mutable
-            if np.isfinite(xy).all():
+            xy = np.ndarray((n, 2), _F8, buf, _HEADER.size).copy()  # private: ``data``
+            if np.isfinite(xy).all():                                # may be mutable
                 xy.setflags(write=False)
                 msg = object.__new__(cls)
                 msg.__dict__.update(sender=sender, seq=seq, t_send=t_send, dt=dt,
@@ -277,6 +277,8 @@ class V2VMessage:
                                     xy=xy, cov=_zero_cov(n), formation_offset_m=offset,
                                     speed_mps=speed)
                 return msg
+        arr = np.frombuffer(buf, dtype=_F8, count=5 * n, offset=_HEADER.size)
+        u = arr[2 * n:].reshape(n, 3)
         # The fields as decoded are what the constructor would store when they pass its
         # tests at once (one finiteness test over the whole payload, the ranges, the
         # positive semi-definite fast path): then they are not validated a second time.

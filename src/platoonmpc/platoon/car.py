@@ -178,6 +178,7 @@ class Car:
         self._zero_cov = np.zeros((self.N + 1, 2, 2))  # the broadcast's without the GP
         self._zero_cov.setflags(write=False)
         self._needed = set(self.listens) | ({predecessor} if predecessor is not None else set())
+        self._only_listens = self._needed == set(self.listens)  # heard: eq. (2)'s senders only
         self._latest: dict[int, V2VMessage] = {}
         self._pred: dict[int, tuple[float, NeighbourPrediction]] = {}
         self._seq = 0
@@ -269,7 +270,9 @@ class Car:
         self._speed = min(max(v_own, -20.0), 150.0)
         if self.kf is not None:
             self.kf.step(t, s_own, v_own, radar)
-        heard = self._reconstruct(t, fresh)
+        track_fresh = self.kf is not None and self.kf.initialised and \
+            self.kf.track_age_s <= TRACK_MAX_AGE_S
+        heard = self._reconstruct(t, fresh, track_fresh)
         self.links.update(t, {j: m.t_send for j, m in fresh.items()})
         regime = self.supervisor.step(t, self.links)
         gap = math.nan
@@ -279,7 +282,7 @@ class Car:
                                             self._stopped_at)
             v_ref = self.v_pt
         else:
-            track = self._track(regime)
+            track = self._track(regime, track_fresh)
             seen = heard.get(self.predecessor)
             seen = track[0][0] if seen is None and track is not None else \
                 (None if seen is None else seen.s[0])
@@ -301,6 +304,7 @@ class Car:
                       front_sigma=front[1],
                       state_cov=None if self.estimator is None else self.estimator.P_hat)
         return _Prepared(t, x, est_ms, ctx, v_ref, gap, regime,
+                         len(heard) if self._only_listens else
                          sum(j in heard for j in self.listens))
 
     def act(self, prep: "_Prepared") -> CarStep:
@@ -382,16 +386,18 @@ class Car:
         s, e_c, _ = self.reference.project_point(float(x[0]), float(x[1]), guess)
         return s, path_speed(x, self.reference.heading_point(s), 0.0, e_c)
 
-    def _reconstruct(self, t: float, fresh: dict) -> dict[int, NeighbourPrediction]:
+    def _reconstruct(self, t: float, fresh: dict, track_fresh: bool
+                     ) -> dict[int, NeighbourPrediction]:
         """Neighbours' predictions re-aligned to ``t``; the predecessor's fresh message is
-        checked against the radar track, and corrects the filter when it passes."""
+        checked against the radar track (``track_fresh``: it has a recent return), and
+        corrects the filter when it passes."""
         out = {}
         for j in self._needed:
             msg = fresh.get(j)
             if msg is not None:
                 p = self._prediction(t, j, msg)
                 why = None
-                if j == self.predecessor and self._track_fresh():
+                if track_fresh and j == self.predecessor:
                     s_t, sig_t = self.kf.predict_now()
                     why = self.checker.check_radar(float(p.s[0]), float(p.sigma_s[0]),
                                                    s_t, sig_t)
@@ -423,14 +429,11 @@ class Car:
         self._pred[j] = (t, p)
         return p
 
-    def _track_fresh(self) -> bool:
-        return self.kf is not None and self.kf.initialised and \
-            self.kf.track_age_s <= TRACK_MAX_AGE_S
-
-    def _track(self, regime: Regime):
-        """The radar track's prediction over the horizon, when it may be used."""
+    def _track(self, regime: Regime, fresh: bool):
+        """The radar track's prediction over the horizon, when it may be used (``fresh``:
+        a return within ``TRACK_MAX_AGE_S``; in ACC an older track still is)."""
         if self.kf is None or not self.kf.initialised:
             return None
-        if regime != Regime.ACC and self.kf.track_age_s > TRACK_MAX_AGE_S:
+        if regime != Regime.ACC and not fresh:
             return None
         return self.kf.predict_horizon(self.N + 1, self.Ts)

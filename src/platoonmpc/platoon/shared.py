@@ -48,22 +48,27 @@ def _horizon(n: int, Ts: float):
 
 
 class _Memo:
-    """A bounded dictionary; ``put`` drops the oldest half of the entries when full."""
+    """A bounded dictionary; ``put`` drops the oldest half of the entries when full.
+
+    A single lookup or insertion of a dictionary is atomic, so ``get`` and ``put`` take
+    no lock; only the dropping does (one thread drops, and an entry another thread has
+    just dropped is skipped).
+    """
 
     def __init__(self, size: int):
         self._d: dict = {}
         self._size = int(size)
         self._lock = threading.Lock()
-
-    def get(self, key):
-        return self._d.get(key)
+        self.get = self._d.get  # (the dictionary's own: ``clear`` keeps the object)
 
     def put(self, key, value) -> None:
-        with self._lock:
-            if len(self._d) >= self._size:
-                for old in list(self._d)[: self._size // 2]:
-                    del self._d[old]
-            self._d[key] = value
+        d = self._d
+        if len(d) >= self._size:
+            with self._lock:
+                if len(d) >= self._size:
+                    for old in list(d)[: self._size // 2]:
+                        d.pop(old, None)
+        d[key] = value
 
     def clear(self) -> None:
         with self._lock:
