@@ -40,6 +40,24 @@ def test_progress_and_offset_recovered_on_gra(s0, n, d, warm, miss):
     assert np.allclose(out.e_c, offsets, rtol=0, atol=1e-6)
 
 
+def test_a_decoded_message_without_covariances_is_reconstructed_as_the_sent_one():
+    """A message decoded without covariances shares the zero covariances of its size
+    (the receiver skips eq. (13) on it); the prediction is the constructed message's,
+    bit for bit, and a tiny covariance is not taken for none."""
+    from platoonmpc.comm.message import zero_covariances
+
+    s = 120.0 + 2.2 * np.arange(21)
+    sent = message(GRA, s, 0.4, t_send=5.0)
+    got = V2VMessage.from_bytes(sent.to_bytes())
+    assert got.cov is zero_covariances(21) and sent.cov is not zero_covariances(21)
+    a, b = (reconstruct(m, GRA, 5.1, 0.1, 21, s_guess=s) for m in (sent, got))
+    for x, y in ((a.s, b.s), (a.sigma_s, b.sigma_s), (a.e_c, b.e_c)):
+        assert x.tobytes() == y.tobytes()
+    assert not a.sigma_s[:-1].any()  # (the last node is past the plan: its tail σ)
+    tiny = V2VMessage.from_bytes(message(GRA, s, 0.4, 1e-300 * np.eye(2), t_send=5.0).to_bytes())
+    assert reconstruct(tiny, GRA, 5.1, 0.1, 21, s_guess=s).sigma_s.all()
+
+
 def test_closed_reference_is_unwrapped_across_the_lap():
     L = CIRCLE.length
     s = L - 30.0 + 3.0 * np.arange(21)        # crosses s = L at node 10

@@ -274,7 +274,7 @@ class V2VMessage:
                 msg = object.__new__(cls)
                 msg.__dict__.update(sender=sender, seq=seq, t_send=t_send, dt=dt,
                                     length_m=length, width_m=width, regime=_REGIME_OF[regime],
-                                    xy=xy, cov=_zero_cov(n), formation_offset_m=offset,
+                                    xy=xy, cov=zero_covariances(n), formation_offset_m=offset,
                                     speed_mps=speed)
                 return msg
         arr = np.frombuffer(buf, dtype=_F8, count=5 * n, offset=_HEADER.size)
@@ -375,8 +375,10 @@ def _zero_bytes(size: int) -> bytes:
 _ZERO_COVS: dict[int, np.ndarray] = {}
 
 
-def _zero_cov(n: int) -> np.ndarray:
-    """A read-only (n, 2, 2) array of +0.0 (kept: decoded covariances without the GP)."""
+def zero_covariances(n: int) -> np.ndarray:
+    """The read-only (n, 2, 2) array of +0.0 that every message decoded without
+    covariances (no GP) holds as its ``cov``: one object per ``n``, so that
+    ``msg.cov is zero_covariances(n)`` tells a receiver so without a pass over the array."""
     z = _ZERO_COVS.get(n)
     if z is None:
         z = _ZERO_COVS[n] = np.zeros((n, 2, 2))
@@ -507,4 +509,4 @@ def _check_psd(a, b, c) -> None:
                            f"eigenvalue {lam_min[j] * scale[j]:.3g} m²)")
 
 
-__all__ = ["MESSAGE_VERSION", "Regime", "V2VMessage", "node_numbers"]
+__all__ = ["MESSAGE_VERSION", "Regime", "V2VMessage", "node_numbers", "zero_covariances"]

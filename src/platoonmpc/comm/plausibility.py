@@ -95,7 +95,7 @@ class PlausibilityChecker:
         if prev is None:
             return None
         u = (msg.t_send - prev.t_send) / prev.dt
-        if u < 0 or u > prev.n_nodes - 1:
+        if u < 0 or u > prev.xy.shape[0] - 1:
             return None  # the last plan does not cover this time: nothing to compare
         px, py = _at_node_time(u, prev.xy)
         jump = float(np.hypot(float(msg.xy[0, 0]) - px, float(msg.xy[0, 1]) - py))

@@ -330,15 +330,14 @@ class PredecessorEstimator:
         """
         if not self.initialised:
             raise RuntimeError("no predecessor track: no radar return yet")
-        key = (int(n_nodes), float(Ts))
-        tau = self._horizons.get(key)
+        tau = self._horizons.get((n_nodes, Ts))  # (an equal int and float: the same key)
         if tau is None:
+            key = (int(n_nodes), float(Ts))
             if key[0] < 1 or not key[1] > 0:
                 raise ValueError(f"need n_nodes >= 1 and Ts > 0, got {n_nodes!r}, {Ts!r}")
             t1 = np.arange(key[0]) * key[1]
             tau = self._horizons[key] = (t1, t1 * t1, self._q * (t1 ** 3 / 3.0))
         t1, t2, qt3 = tau
-        s = self._s + self._v * t1
         a = self.decel_ + self.cfg.decel_deadband_mps2
         if self.cfg.braking_preview and a < 0.0 and self._v > 0.0:
             # braking at a until standstill, then held (cars do not reverse)
@@ -346,6 +345,8 @@ class PredecessorEstimator:
             tt = np.minimum(t1, tb)
             v_end = self._v + a * tb
             s = self._s + self._v * tt + 0.5 * a * tt * tt + v_end * (t1 - tt)
+        else:
+            s = self._s + self._v * t1
         var = self._a + 2.0 * self._b * t1 + self._c * t2 + qt3
         return s, np.sqrt(var)
 
@@ -422,7 +423,8 @@ def v2v_measurement(pred, Ts: float, sigma_v_mps: float = 0.5) -> tuple[float, f
     s = pred.s
     if len(s) < 2:
         return float(s[0]), float(pred.sigma_s[0]), None, None
-    return float(s[0]), float(pred.sigma_s[0]), float((s[1] - s[0]) / Ts), float(sigma_v_mps)
+    s0, s1 = float(s[0]), float(s[1])
+    return s0, float(pred.sigma_s[0]), float((s1 - s0) / Ts), float(sigma_v_mps)
 
 
 __all__ = ["PredecessorConfig", "PredecessorEstimator", "path_speed", "v2v_measurement"]

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..comm.message import Regime, V2VMessage, node_numbers
+from ..comm.message import Regime, V2VMessage, node_numbers, zero_covariances
 from ..mpc.uncertainty import progress_std
 from ..road import _native
 from ..road.centerline import Centerline
@@ -138,7 +138,7 @@ def reconstruct(msg: V2VMessage, reference: Centerline, t_now: float, Ts: float,
         raise ValueError(f"tail_speed_std_mps must be >= 0, got {tail_speed_std_mps!r}")
     if not 0 < min_denominator <= 1:  # (progress_std's check, also for a zero covariance)
         raise ValueError(f"min_denominator must be in (0, 1], got {min_denominator}")
-    m = msg.n_nodes
+    m = msg.xy.shape[0]
     if s_guess is not None:
         s_guess = np.asarray(s_guess, dtype=float)
         if s_guess.shape != (m,):
@@ -156,7 +156,7 @@ def reconstruct(msg: V2VMessage, reference: Centerline, t_now: float, Ts: float,
                     None if s_guess is None else float(s_guess[0]))
     if frame is None:
         frame = reference.frame(s)
-    if msg.cov.any():
+    if msg.cov is not zero_covariances(m) and msg.cov.any():
         var = progress_std(msg.cov, frame.tangent, frame.kappa, fr.e_c, min_denominator) ** 2
     else:  # eq. (13) of zero covariances is 0 whatever the path (its denominator is >= c)
         var = np.zeros(m)

@@ -225,4 +225,6 @@ class GapReference:
             self._tau += self.Ts
         d, h = self._blend()
         self.gap = d + h * max(float(v), 0.0)
-        return np.full(n_nodes, self.gap)
+        out = np.empty(n_nodes)  # (np.full's work without its Python layer)
+        out.fill(self.gap)
+        return out
