@@ -35,3 +35,25 @@ def test_reconstruct_after_is_reconstruct_from_the_interpolated_guess(n_msg):
     other = reconstruct(first, GRA, 1.0, Ts, N1)  # an equal basis, another object: computed anew
     again = work.reconstruct_after(msg, GRA, 1.1, Ts, N1, 1.0, other, 0.5)
     assert again.s.tobytes() == got.s.tobytes()
+
+
+@pytest.mark.parametrize("t_prev, Ts", [(1.0, 0.1), (12.3, 0.1), (0.7, 0.05), (1e5 + 0.1, 0.2)])
+def test_aligned_nodes_take_the_previous_reconstruction_as_the_guess(t_prev, Ts):
+    """A message sent at the previous reconstruction's time with the receiver's node
+    spacing has prev's node times: np.interp there is prev.s bit for bit (the path that
+    skips it), also for values it could not interpolate between."""
+    N1 = 21
+    times = t_prev + np.arange(N1) * Ts
+    s = 50.0 + 2.2 * np.arange(N1) + np.sin(np.arange(N1))
+    s[7], s[8] = np.inf, np.nan
+    assert np.interp(t_prev + Ts * np.arange(N1), times, s).tobytes() == s.tobytes()
+    work = SharedWork()
+    first = plan(100.0, t_prev - Ts, 1)
+    prev = reconstruct(first, GRA, t_prev, Ts, N1)
+    msg = plan(102.2, t_prev, 2)
+    object.__setattr__(msg, "dt", Ts)
+    got = work.reconstruct_after(msg, GRA, t_prev + Ts, Ts, N1, t_prev, prev, 0.5)
+    guess = np.interp(msg.t_send + msg.dt * np.arange(N1), t_prev + np.arange(N1) * Ts, prev.s)
+    want = reconstruct(msg, GRA, t_prev + Ts, Ts, N1, s_guess=guess)
+    for a, b in ((got.s, want.s), (got.sigma_s, want.sigma_s), (got.e_c, want.e_c)):
+        assert a.tobytes() == b.tobytes()

@@ -147,10 +147,13 @@ class SharedWork:
         hit = self._after.get(key)
         if hit is not None and hit[0] is msg and hit[1] is reference and hit[2] is prev:
             return hit[3]
-        m = msg.xy.shape[0]
-        horizon = _horizon(int(n_nodes), float(Ts))
-        steps = horizon[0] if m == int(n_nodes) else np.arange(m)
-        guess = _interp(msg.t_send + msg.dt * steps, float(t_prev) + horizon[1], prev.s)
+        m, n = msg.xy.shape[0], int(n_nodes)
+        if m == n and msg.dt == float(Ts) and msg.t_send == float(t_prev):
+            guess = prev.s  # the message's nodes are prev's, where np.interp gives prev.s
+        else:
+            horizon = _horizon(n, float(Ts))
+            steps = horizon[0] if m == n else np.arange(m)
+            guess = _interp(msg.t_send + msg.dt * steps, float(t_prev) + horizon[1], prev.s)
         # (not through :meth:`reconstruct`'s memo: receivers that share the message and
         # the basis meet in this one, and a key on the guess's bytes costs more than it saves)
         p = reconstruct(msg, reference, t_now, Ts, n_nodes, s_guess=guess,

@@ -55,21 +55,16 @@ class LinkMonitor:
         self.fair_missed, self.poor_missed = int(fair_missed), int(poor_missed)
         self.fair_ratio, self.poor_ratio = float(fair_ratio), float(poor_ratio)
         self._hist = {int(j): deque(maxlen=self.n_window) for j in senders}
-        self._heard = {j: 0 for j in self._hist}      # periods with a message in the window
         self._missed = {j: None for j in self._hist}  # None: never heard
         self._last_t = {j: None for j in self._hist}
 
     def update(self, t: float, fresh: dict[int, float]) -> None:
         """Record step ``t`` [s]: ``fresh`` maps each sender heard anew (a plausible
         message newer than any before) to that message's send time [s]."""
-        n_window = self.n_window
         for j, hist in self._hist.items():
             got = j in fresh
-            if len(hist) == n_window:  # the oldest period leaves the window
-                self._heard[j] -= hist[0]
             hist.append(got)
             if got:
-                self._heard[j] += 1
                 self._missed[j], self._last_t[j] = 0, float(fresh[j])
             elif self._missed[j] is not None:
                 self._missed[j] += 1
@@ -81,7 +76,7 @@ class LinkMonitor:
     def ratio(self, j: int) -> float:
         """Delivery ratio over the window (periods with a fresh message / periods)."""
         h = self._hist[j]
-        return self._heard[j] / len(h) if h else 0.0
+        return sum(h) / len(h) if h else 0.0
 
     def age(self, t: float, j: int) -> float | None:
         """Age [s] of the newest message from ``j`` at ``t`` (None: never heard)."""
