@@ -56,6 +56,20 @@ def test_degraded_uses_the_predecessor_and_acc_the_radar_track():
     assert follower_reference(3, Regime.ACC, W_PLF, (0, 2), {}, 2, gap, D0, None) is None
 
 
+@pytest.mark.parametrize("regime", list(Regime))
+def test_a_constant_gap_as_a_float_is_the_gap_array(regime):
+    """A gap the same at every node may be given as one float: the reference is the
+    array's bit for bit in every regime (the car's per-step call)."""
+    heard = {0: _pred(0, [100.0, 102.0, 104.1]), 2: _pred(2, [71.0, 73.0, 75.3])}
+    object.__setattr__(heard[2], "formation_offset_m", 0.7)
+    track = (np.array([70.5, 72.9, 75.0]), np.array([0.2, 0.3, 0.4]))
+    for g in (14.0, 17.3, 0.1):
+        for tr in (track, None):
+            a = follower_reference(3, regime, W_PLF, (0, 2), heard, 2, np.full(3, g), D0, tr)
+            b = follower_reference(3, regime, W_PLF, (0, 2), heard, 2, g, D0, tr)
+            assert a.tobytes() == b.tobytes()
+
+
 def test_front_bound_takes_the_more_conservative_source_per_node():
     pred = _pred(2, [50.0, 52.0, 54.0], sigma=0.1)       # V2V: braking announced
     track = (np.array([50.5, 52.0, 53.5]), np.array([0.3, 0.3, 0.3]))

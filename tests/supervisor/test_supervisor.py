@@ -123,6 +123,21 @@ def test_gap_reference_is_continuous_rate_and_accel_limited():
     assert np.abs(np.diff(rate)).max() <= 1.0 * TS + 1e-6  # |Δrate| ≤ 1 m/s² · Ts
 
 
+def test_gap_advance_is_step_at_every_node():
+    """advance (the car's call) and step move the same blend: step's array holds
+    advance's gap at every node, through transitions."""
+    cfg = SupervisorConfig()
+    a, b = GapReference(cfg, 14.0, TS), GapReference(cfg, 14.0, TS)
+    regimes = [Regime.OPERATIONAL] * 5 + [Regime.DEGRADED] * 40 + [Regime.ACC] * 30 \
+        + [Regime.OPERATIONAL] * 60
+    for k, regime in enumerate(regimes):
+        v = 20.0 + np.sin(0.1 * k)
+        got = a.advance(regime, v, measured=15.0)
+        arr = b.step(regime, v, 21, measured=15.0)
+        assert type(got) is float and got == a.gap
+        assert arr.shape == (21,) and (arr == got).all()
+
+
 def test_time_headway_acts_at_once_and_the_first_gap_is_the_measured_one():
     g = GapReference(SupervisorConfig(), d0=14.0, Ts=TS)
     first = g.step(Regime.ACC, 20.0, 3, measured=20.0)[0]

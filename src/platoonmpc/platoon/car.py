@@ -286,11 +286,10 @@ class Car:
             seen = heard.get(self.predecessor)
             seen = track[0][0] if seen is None and track is not None else \
                 (None if seen is None else seen.s[0])
-            g = self.gap_ref.step(regime, v_own, self.N + 1,
-                                  measured=None if seen is None else seen - s_own)
-            gap = float(g[0])
+            gap = self.gap_ref.advance(regime, v_own,
+                                       measured=None if seen is None else seen - s_own)
             s_ref = follower_reference(self.id, regime, self._eq2, self.listens, heard,
-                                       self.predecessor, g, self.d0, track)
+                                       self.predecessor, gap, self.d0, track)  # g: every node's
             if s_ref is None:  # nothing known ahead: hold the own speed
                 s_ref = s_own + max(v_own, 0.0) * self._horizon
             else:

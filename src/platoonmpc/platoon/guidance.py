@@ -34,7 +34,8 @@ __all__ = ["follower_reference", "front_bound", "formation_offset", "shaped_refe
 
 
 def follower_reference(car_id: int, regime: Regime, weights, listens, heard: dict,
-                       predecessor: int, gap: np.ndarray, d0: float, track) -> np.ndarray | None:
+                       predecessor: int, gap: np.ndarray | float, d0: float, track
+                       ) -> np.ndarray | None:
     """Progress reference [m] over the horizon, or None when nothing is known ahead.
 
     Operational: ``Σ_j n_ij (s_j + (j − i) d0 + O_j − O_i)``, eq. (2) with the formation
@@ -50,20 +51,21 @@ def follower_reference(car_id: int, regime: Regime, weights, listens, heard: dic
     heard : dict
         Re-aligned neighbour predictions (:class:`~.neighbour.NeighbourPrediction`) by
         sender, already checked for plausibility.
-    gap : ndarray (N+1,)
-        The gap reference g over the horizon [m].
+    gap : ndarray (N+1,) or float
+        The gap reference g over the horizon [m]; a float: the same at every node.
     track : tuple (s, sigma) or None
         The radar/KF predecessor prediction over the horizon.
     """
     pred = heard.get(predecessor)
     if regime == Regime.OPERATIONAL:
-        own = formation_offset(heard, predecessor, float(gap[0]), d0)
+        constant = isinstance(gap, float)
+        own = formation_offset(heard, predecessor, gap if constant else float(gap[0]), d0)
         if not isinstance(weights, NeighbourWeights):
             weights = NeighbourWeights(car_id, weights)
         ref = weights.reference({j: heard[j].s + heard[j].formation_offset_m
                                  for j in listens if j in heard}, d0)
         if ref is not None:
-            return ref - own - (gap - gap[0])
+            return ref - own if constant else ref - own - (gap - gap[0])
     if regime != Regime.ACC and pred is not None:
         if track is not None:  # degraded: a V2V plan may be stale; the radar is not
             return np.minimum(pred.s, track[0]) - gap

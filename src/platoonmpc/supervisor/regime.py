@@ -210,7 +210,12 @@ class GapReference:
 
     def step(self, regime: Regime, v: float, n_nodes: int,
              measured: float | None = None) -> np.ndarray:
-        """Advance one step; the gap [m] over the horizon at the current speed.
+        """Advance one step; the gap [m] over the horizon at the current speed (the same
+        at every node: :meth:`advance`'s)."""
+        return np.full(n_nodes, self.advance(regime, v, measured))
+
+    def advance(self, regime: Regime, v: float, measured: float | None = None) -> float:
+        """Advance one step; the gap [m] at the current speed (also :attr:`gap`).
 
         ``measured`` [m], the gap the car sees at its first step, starts the blend there
         (a car that starts off its policy's gap moves to it smoothly too).
@@ -225,6 +230,4 @@ class GapReference:
             self._tau += self.Ts
         d, h = self._blend()
         self.gap = d + h * max(float(v), 0.0)
-        out = np.empty(n_nodes)  # (np.full's work without its Python layer)
-        out.fill(self.gap)
-        return out
+        return self.gap
