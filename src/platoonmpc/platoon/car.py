@@ -402,11 +402,11 @@ class Car:
                                                    s_t, sig_t)
                 if why is None:
                     self.checker.remember(msg)
-                    self._latest[j] = msg
-                    self._pred[j] = (t, p)
+                    self._latest[j] = msg  # (and _prediction has kept p as _pred[j])
                     out[j] = p
                     if j == self.predecessor:
-                        self.kf.set_predecessor_length(msg.length_m)
+                        if msg.length_m != self.kf.predecessor_length_m:
+                            self.kf.set_predecessor_length(msg.length_m)
                         self.kf.correct_v2v(*v2v_measurement(p, self.Ts, self.tail_std))
                     continue
                 self.checker.reject(why)
