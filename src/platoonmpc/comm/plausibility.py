@@ -98,7 +98,8 @@ class PlausibilityChecker:
         if u < 0 or u > prev.xy.shape[0] - 1:
             return None  # the last plan does not cover this time: nothing to compare
         px, py = _at_node_time(u, prev.xy)
-        jump = float(np.hypot(float(msg.xy[0, 0]) - px, float(msg.xy[0, 1]) - py))
+        x, y = msg.xy[0].tolist()
+        jump = float(np.hypot(x - px, y - py))
         if jump > self.cfg.jump_max_m:
             return f"position jump {jump:.1f} m from its last plan"
         return None
@@ -137,8 +138,9 @@ def _at_node_time(u: float, xy: np.ndarray) -> tuple[float, float]:
     in floats (NumPy's operations: the node's value on a node, else slope times the
     offset plus the value)."""
     j = min(int(u), xy.shape[0] - 1)
-    x0, y0 = float(xy[j, 0]), float(xy[j, 1])
     if j == xy.shape[0] - 1 or float(j) == u:
+        x0, y0 = xy[j].tolist()
         return x0, y0
+    (x0, y0), (x1, y1) = xy[j:j + 2].tolist()
     d = u - float(j)
-    return (float(xy[j + 1, 0]) - x0) / 1.0 * d + x0, (float(xy[j + 1, 1]) - y0) / 1.0 * d + y0
+    return (x1 - x0) / 1.0 * d + x0, (y1 - y0) / 1.0 * d + y0
