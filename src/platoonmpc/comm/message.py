@@ -268,8 +268,9 @@ class V2VMessage:
                 and regime in _REGIME_OF
                 and _plain_scalars(t_send, dt, length, width, offset, speed)):
             # covariances all +0.0 (no GP): finite and PSD, one shared read-only array
-            xy = np.ndarray((n, 2), _F8, buf, _HEADER.size).copy()  # private: ``data``
-            if np.isfinite(xy).all():                                # may be mutable
+            # the positions read from the payload, a private copy: ``data`` may be mutable
+            xy = np.ndarray((n, 2), _F8, buf, _HEADER.size).copy()
+            if np.isfinite(xy).all():
                 xy.setflags(write=False)
                 msg = object.__new__(cls)
                 msg.__dict__.update(sender=sender, seq=seq, t_send=t_send, dt=dt,

@@ -330,7 +330,7 @@ class PredecessorEstimator:
         """
         if not self.initialised:
             raise RuntimeError("no predecessor track: no radar return yet")
-        tau = self._horizons.get((n_nodes, Ts))  # (an equal int and float: the same key)
+        tau = self._horizons.get((n_nodes, Ts))  # (equal numbers find the int, float key)
         if tau is None:
             key = (int(n_nodes), float(Ts))
             if key[0] < 1 or not key[1] > 0:

@@ -289,7 +289,7 @@ class Car:
             gap = self.gap_ref.advance(regime, v_own,
                                        measured=None if seen is None else seen - s_own)
             s_ref = follower_reference(self.id, regime, self._eq2, self.listens, heard,
-                                       self.predecessor, gap, self.d0, track)  # g: every node's
+                                       self.predecessor, gap, self.d0, track)  # g at every node
             if s_ref is None:  # nothing known ahead: hold the own speed
                 s_ref = s_own + max(v_own, 0.0) * self._horizon
             else:

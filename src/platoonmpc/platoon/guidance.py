@@ -98,7 +98,7 @@ def front_bound(regime: Regime, pred, track, beta: float):
         return pred.s, pred.sigma_s
     s_t, sig_t = track
     use_track = s_t - beta * sig_t < pred.s - beta * pred.sigma_s
-    if use_track.all():  # (the common case: the track's σ is the larger)
+    if use_track.all():  # (the common case: the track's bound is the lower at every node)
         return track
     return np.where(use_track, s_t, pred.s), np.where(use_track, sig_t, pred.sigma_s)
 
