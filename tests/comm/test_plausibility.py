@@ -53,6 +53,34 @@ def test_radar_gate_widens_with_the_uncertainties():
     assert chk.check_radar(110.0, 2.0, 100.0, 2.0) is None    # 3 + 3·2.83 = 11.5 m gate
 
 
+def test_history_and_radar_decisions_are_those_of_the_distances():
+    """The checks accept at once when a bound is met whatever the rest (a small offset
+    sum, a difference inside the fixed gate): the decision and the reason are those of
+    the Euclidean jump and the widened gate, on offsets around both thresholds."""
+    rng = np.random.default_rng(11)
+    cfg = PlausibilityConfig(jump_max_m=3.0, radar_gate_m=3.0)
+    chk = PlausibilityChecker(cfg)
+    prev = _msg(seq=0)
+    chk.remember(prev)
+    for _ in range(3000):
+        r = rng.choice([rng.uniform(0, 6), 3.0, 1.5, 1.5 * np.sqrt(2)]) * rng.choice([1.0, 1 + 1e-15])
+        a = rng.uniform(0, 2 * np.pi) if rng.random() < 0.8 else rng.choice([0.0, np.pi / 4])
+        xy = prev.xy[1:].copy()
+        xy = np.vstack([xy, xy[-1] + (xy[-1] - xy[-2])])
+        xy[0] += r * np.array([np.cos(a), np.sin(a)])
+        msg = V2VMessage(sender=2, seq=1, t_send=0.1, dt=0.1, length_m=4.75, width_m=1.8,
+                         regime=Regime.OPERATIONAL, xy=xy, cov=np.zeros((21, 2, 2)))
+        jump = float(np.hypot(float(xy[0, 0]) - float(prev.xy[1, 0]),
+                              float(xy[0, 1]) - float(prev.xy[1, 1])))
+        want = f"position jump {jump:.1f} m from its last plan" if jump > 3.0 else None
+        assert chk.check_history(msg) == want
+        sc, sr = rng.choice([0.0, rng.uniform(0, 2)]), rng.uniform(0, 2)
+        diff = abs(100.0 + r - 100.0)
+        gate = 3.0 + 3.0 * float(np.hypot(sc, sr))
+        want = f"radar track {diff:.1f} m away (gate {gate:.1f} m)" if diff > gate else None
+        assert chk.check_radar(100.0 + r, sc, 100.0, sr) == want
+
+
 def test_disabled_checks_accept_anything_and_config_names_fields():
     assert PlausibilityChecker(PlausibilityConfig(enabled=False)).check(_msg(v=140.0)) is None
     with pytest.raises(ConfigError, match="jump_max_m"):

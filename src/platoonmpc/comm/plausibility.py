@@ -99,7 +99,10 @@ class PlausibilityChecker:
             return None  # the last plan does not cover this time: nothing to compare
         px, py = _at_node_time(u, prev.xy)
         x, y = msg.xy[0].tolist()
-        jump = float(np.hypot(x - px, y - py))
+        dx, dy = x - px, y - py
+        if abs(dx) + abs(dy) <= 0.5 * self.cfg.jump_max_m:
+            return None  # (then the distance, at most this sum, is surely within the bound)
+        jump = float(np.hypot(dx, dy))
         if jump > self.cfg.jump_max_m:
             return f"position jump {jump:.1f} m from its last plan"
         return None
@@ -108,6 +111,8 @@ class PlausibilityChecker:
                     sigma_radar: float) -> str | None:
         """Reason the claimed progress [m] contradicts the radar track's, or None."""
         diff = abs(s_claimed - s_radar)
+        if diff <= self.cfg.radar_gate_m:
+            return None  # (inside the gate whatever the σ: they only widen it)
         gate = self.cfg.radar_gate_m + 3.0 * float(np.hypot(sigma_claimed, sigma_radar))
         if diff > gate:
             return f"radar track {diff:.1f} m away (gate {gate:.1f} m)"
