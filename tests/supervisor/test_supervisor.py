@@ -136,6 +136,17 @@ def test_gap_advance_is_step_at_every_node():
         arr = b.step(regime, v, 21, measured=15.0)
         assert type(got) is float and got == a.gap
         assert arr.shape == (21,) and (arr == got).all()
+    # the blend's end is kept once reached: the same gaps as computing it every step
+    kept, afresh = GapReference(cfg, 14.0, TS), GapReference(cfg, 14.0, TS)
+    reached = 0
+    for k, regime in enumerate([Regime.OPERATIONAL] * 20 + [Regime.DEGRADED] * 300
+                               + [Regime.ACC] * 300 + [Regime.OPERATIONAL] * 450):
+        v = 20.0 + 5.0 * np.sin(0.05 * k)
+        afresh._reached = None
+        assert kept.advance(regime, v, measured=15.0) == afresh.advance(regime, v,
+                                                                         measured=15.0)
+        reached += kept._reached is not None
+    assert reached > 400  # every regime held long enough to reach its end
 
 
 def test_time_headway_acts_at_once_and_the_first_gap_is_the_measured_one():

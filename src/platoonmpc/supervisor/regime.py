@@ -180,6 +180,7 @@ class GapReference:
         self._regime: Regime | None = None
         self._from = self._to = (self.d0, 0.0)
         self._tau = self._T = 0.0
+        self._reached: tuple[float, float] | None = None  # the blend's end, once there
 
     def policy(self, regime: Regime) -> tuple[float, float]:
         """The regime's ``(d_min [m], h [s])`` (operational: d0, 0)."""
@@ -194,14 +195,19 @@ class GapReference:
         return d + h * max(float(v), 0.0)
 
     def _blend(self) -> tuple[float, float]:
+        if self._reached is not None:
+            return self._reached
         u = 1.0 if self._T <= 0 else min(self._tau / self._T, 1.0)
         lam = u * u * u * (10.0 - 15.0 * u + 6.0 * u * u)
         (d_a, h_a), (d_b, h_b) = self._from, self._to
-        return d_a + lam * (d_b - d_a), h_a + lam * (h_b - h_a)
+        out = d_a + lam * (d_b - d_a), h_a + lam * (h_b - h_a)
+        if u == 1.0:  # τ only grows until the next _start: the blend stays at its end
+            self._reached = out
+        return out
 
     def _start(self, old: tuple[float, float], regime: Regime, v: float) -> None:
         c = self.cfg
-        self._regime, self._tau = regime, 0.0
+        self._regime, self._tau, self._reached = regime, 0.0, None
         self._from, self._to = old, self.policy(regime)
         v = max(float(v), 0.0)
         delta = self.MARGIN * abs((self._to[0] - old[0]) + (self._to[1] - old[1]) * v)
