@@ -61,8 +61,27 @@ def test_lossy_channel_stays_safe():
     assert 0.6 < m["v2v"]["delivered"] / m["v2v"]["sent"] < 0.8  # ≈ 30 % lost
 
 
-def test_spoofed_messages_are_rejected_and_the_link_downgraded():
+def test_spoofed_messages_are_rejected_and_the_link_downgraded(monkeypatch):
+    from platoonmpc.platoon.car import Car
+
+    rejected_used, rejected = [], []
+    reconstruct = Car._reconstruct
+
+    def watched(self, t, fresh, *args):
+        sent = dict(fresh)
+        heard = reconstruct(self, t, fresh, *args)
+        for j, msg in sent.items():
+            if j not in fresh:  # rejected at the radar check this step
+                rejected.append(j)
+                if j in heard and heard[j].seq == msg.seq:
+                    rejected_used.append((t, self.id, j))
+        return heard
+
+    monkeypatch.setattr(Car, "_reconstruct", watched)
     _, m = _run("spoofed-v2v")
+    # a plan that failed the radar check feeds nothing, not even in the step it came
+    # (eq. (2), the front bound and the formation offset get the last accepted plan)
+    assert len(rejected) > 100 and rejected_used == []
     _safe(m)
     assert m["plausibility_rejections"].get("radar", 0) > 100
     assert "acc" in m["regimes_visited"][3]            # the spoofer's follower

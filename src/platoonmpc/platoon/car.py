@@ -394,6 +394,7 @@ class Car:
         for j in self._needed:
             msg = fresh.get(j)
             if msg is not None:
+                kept = self._pred.get(j)  # the last accepted plan's, if this one fails
                 p = self._prediction(t, j, msg)
                 why = None
                 if track_fresh and j == self.predecessor:
@@ -411,7 +412,11 @@ class Car:
                     continue
                 self.checker.reject(why)
                 self.messages_rejected += 1
-                del fresh[j]  # treated as lost
+                del fresh[j]  # treated as lost: nothing of its plan is used, not even now
+                if kept is None:
+                    del self._pred[j]
+                else:
+                    self._pred[j] = kept
             old = self._latest.get(j)
             if old is not None:
                 out[j] = self._pred[j][1] if self._pred[j][0] == t else self._prediction(t, j, old)
