@@ -197,3 +197,51 @@ def test_moved_active_set_is_the_nonzero_part_of_the_moved_multipliers(qps_and_r
         P = np.flatnonzero(full)
         got = s._moved_active_set()
         assert np.array_equal(got[0], P) and np.array_equal(got[1], full.take(P))
+
+
+@pytest.mark.parametrize("seed", range(3))
+@pytest.mark.parametrize("infeasible", [False, True])
+def test_factor_free_is_factor_then_free_then_finish(seed, infeasible):
+    """The fused call (a QP without an active row to guess) gives bit for bit what the three
+    kernels give one after the other, and -1 on an indefinite Hessian."""
+    qp = random_qp(seed, infeasible=infeasible)
+    a, b = solver(qp.dims, True), solver(qp.dims, True)
+    c = condense(qp)
+    a._buffers(c)
+    b._buffers(c)
+    assert a._ws.factor()
+    nv = a._ws.free()
+    assert b._ws.factor_free() == nv
+    for name in ("C", "fz", "bt", "w"):
+        assert np.array_equal(getattr(a._ws, name), getattr(b._ws, name))
+    assert np.array_equal(a._g, b._g) and np.array_equal(a._ws.viol[:nv], b._ws.viol[:nv])
+    if nv == 0:
+        x, slack = a._ws.finish()
+        got = b._ws.solution()
+        assert np.array_equal(x, got[0]) and np.array_equal(slack, got[1])
+    c.H[:] = -np.eye(c.n)
+    assert b._ws.factor_free() == -1
+
+
+def test_a_step_without_active_rows_solves_in_one_native_call(qps_and_refs, monkeypatch):
+    """Cold, or with nothing active last time, the back-end's numerical part is the fused
+    call alone (no separate factor, free or finish), with the solution of the reference."""
+    qps, refs = qps_and_refs
+    s = solver(qps[0].dims, True)
+    calls, free_steps = [], 0
+    s.solve(qps[0])
+    ws = s._ws
+    for name in ("factor", "free", "finish", "guess"):
+        orig = getattr(ws, name)
+        monkeypatch.setattr(ws, name, lambda *a, _n=name, _f=orig: calls.append(_n) or _f(*a))
+    for qp, ref in zip(qps, refs):
+        s._act, s._act_lam = np.zeros(0, dtype=int), np.zeros(0)  # nothing active last time
+        calls.clear()
+        s.advance()
+        sol = s.solve(qp)
+        assert sol.status == QpStatus.SOLVED
+        assert_same(sol, ref)
+        if sol.info["rounds"] == 0:  # the unconstrained minimiser was the solution
+            assert calls == [] and sol.info["guesses"] == 1
+            free_steps += 1
+    assert free_steps

@@ -82,24 +82,43 @@ class MpccController(RecedingHorizonController):
         self.last_qp = self.last_solution = None  # the step's last QP and its solution
         # D's fall per stage at the rate bound, for the hardest braking (module notes)
         self._ramp = params.D_rate_max * cfg.Ts * np.arange(1, cfg.N + 1)
+        self._D = np.empty(cfg.N + 1)  # the braking's D: applied, then per stage (buffers)
+        self._wD = np.empty(cfg.N)
+        self._rear_qp = self._rear_ub = self._rear_A = None  # views of _rear_rows
 
     def _braking_steps(self) -> np.ndarray:
         """Scaled steps ω_D (N,) of D for the hardest braking from the plan: D ramped from
-        the applied D down to D_min at the rate bound (δ and v_θ as planned: ω = 0)."""
-        D = np.maximum(self.u_prev[0] - self._ramp, self.params.D_min)
-        dD = np.empty_like(D)
-        dD[0] = D[0] - self.u_prev[0]
-        np.subtract(D[1:], D[:-1], out=dD[1:])
-        dD -= self.problem.P_rows[:-1, 10]
-        dD /= self.problem.T_du[0]
-        return dD
+        the applied D down to D_min at the rate bound (δ and v_θ as planned: ω = 0).
+        The array is overwritten by the next call."""
+        D, wD, d_applied = self._D, self._wD, self.u_prev[0]
+        np.subtract(d_applied, self._ramp, out=D[1:])
+        np.maximum(D[1:], self.params.D_min, out=D[1:])
+        D[0] = d_applied
+        np.subtract(D[1:], D[:-1], out=wD)
+        wD -= self.problem.P_rows[:-1, 10]
+        wD /= self.problem.T_du[0]
+        return wD
+
+    def _rear_rows(self, qp) -> tuple[np.ndarray, np.ndarray | None]:
+        """Views of ``qp``'s rear-end rows: their upper bounds (N+1,) and, condensed, their
+        rows of ``A`` (N+1, N·nu) (None: the sparse QP, :meth:`_rear_values` runs its
+        recursion); made once per QP object (its arrays are only ever written in place)."""
+        if qp is not self._rear_qp:
+            N, nu, r = self.cfg.N, 3, self.problem.dims.ng - 1
+            if self.condenser is not None:
+                self._rear_ub = qp.ubA.reshape(N + 1, qp.row)[:, r]
+                self._rear_A = qp.A.reshape(N + 1, qp.row, N * nu)[:, r]
+            else:
+                self._rear_ub, self._rear_A = qp.ug[:, -1], None
+            self._rear_qp = qp
+        return self._rear_ub, self._rear_A
 
     def _rear_values(self, qp, wD: np.ndarray, w: np.ndarray | None = None) -> np.ndarray:
         """Values (N+1,) of the rear-end rows of ``qp`` (their w-dependent part; the bounds
         hold the rest) at the input steps ``w`` (N, 3), or at steps of D alone ``wD`` (N,)."""
         N, nu = self.cfg.N, 3
-        if self.condenser is not None:
-            A = qp.A.reshape(N + 1, qp.row, N * nu)[:, self.problem.dims.ng - 1]
+        A = self._rear_rows(qp)[1]
+        if A is not None:
             return A[:, ::nu] @ wD if w is None else A @ w.ravel()
         if w is None:
             w = np.zeros((N, nu))
@@ -111,13 +130,14 @@ class MpccController(RecedingHorizonController):
         out[N] = qp.C[N, -1] @ z
         return out
 
-    def _within_reach(self, qp) -> np.ndarray | None:
+    def _within_reach(self, qp, s_max: np.ndarray) -> np.ndarray | None:
         """Raise each rear-end bound of ``qp`` that the hardest braking cannot meet to what
-        it reaches (module notes); returns the bounds as given if one was raised, else None."""
-        if self.condenser is not None:
-            ub = qp.ubA.reshape(self.cfg.N + 1, qp.row)[:, self.problem.dims.ng - 1]
-        else:
-            ub = qp.ug[:, -1]
+        it reaches (module notes); returns the bounds as given if one was raised, else None.
+        ``s_max`` is the rows' bound of :meth:`_bounds`: without a front car (``NO_FRONT``,
+        every row's bound +∞) nothing is raised."""
+        if s_max is self._no_front:
+            return None
+        ub = self._rear_rows(qp)[0]
         reach = self._rear_values(qp, self._braking_steps())
         if not (reach > ub).any():
             return None
@@ -163,7 +183,7 @@ class MpccController(RecedingHorizonController):
                     self.gp_layer.mean_rows(xbar, ubar, self.u_prev)
             if condenser is not None:
                 qp = condenser.build(xbar, ubar, self.u_prev, frame, ctx.s_ref, margin, s_max)
-                orig = self._within_reach(qp)
+                orig = self._within_reach(qp, s_max)
                 build_ms += 1e3 * (clock() - tb)
                 ty = clock()
                 yield
@@ -171,7 +191,7 @@ class MpccController(RecedingHorizonController):
                 sol = self.solver.solve_condensed(qp)
             else:
                 qp = self.problem.build(xbar, ubar, self.u_prev, frame, ctx.s_ref, margin, s_max)
-                orig = self._within_reach(qp)
+                orig = self._within_reach(qp, s_max)
                 build_ms += 1e3 * (clock() - tb)
                 sol = self.solver.solve(qp)
             ty = clock()

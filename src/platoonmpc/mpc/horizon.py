@@ -398,15 +398,16 @@ class RecedingHorizonController:
         if ctx.front_s is None:
             s_max = self._no_front
         else:
-            sig_front = 0.0 if ctx.front_sigma is None else np.asarray(ctx.front_sigma, float)
-            sig_ego = 0.0 if tight is None else tight.sigma_s
             cap = lim.sigma_s_max_m
-            over = ~(np.asarray(sig_front) <= cap)     # NaN counts too (fmin drops it)
-            if over.any():
-                self._saturated += int(over.sum())
-                sig_front = np.fmin(sig_front, cap)
+            sig_front = 0.0
+            if ctx.front_sigma is not None:
+                sig_front = np.asarray(ctx.front_sigma, float)
+                if not (sig_front <= cap).all():    # NaN counts too (fmin drops it)
+                    self._saturated += int((~(sig_front <= cap)).sum())
+                    sig_front = np.fmin(sig_front, cap)
+            sig_ego = 0.0 if tight is None else np.fmin(tight.sigma_s, cap)  # (cap > 0)
             s_max = np.asarray(ctx.front_s, float) - rear_end_margin(
-                np.fmin(sig_ego, cap), sig_front, lim.beta, lim.d_safe_m)
+                sig_ego, sig_front, lim.beta, lim.d_safe_m)
         return frame, tight, margin, s_max, gp_ms
 
     def _admissible(self, u: np.ndarray) -> bool:

@@ -15,7 +15,10 @@ back-end keeps its NumPy path, which is the reference these kernels are tested a
   here also with soft rows held beyond their bounds (slack) and corrected a few times
   primal-dual active-set style;
 * ``pmpc_free``: the unconstrained minimiser ``w = −C⁻ᵀ fz`` and its row check;
-* ``pmpc_finish``: the solution's states ``Γ w + x̂`` and soft-row slacks.
+* ``pmpc_finish``: the solution's states ``Γ w + x̂`` and soft-row slacks;
+* ``pmpc_factor_free``: the three above in one call for a QP whose guessed active set is
+  empty (factor, unconstrained minimiser, and its states and slacks if it violates no
+  row): the back-end's whole numerical part in the steps without an active row.
 
 All work in the caller's persistent NumPy buffers (:class:`Workspace`); nothing allocates.
 """
@@ -115,7 +118,7 @@ static int64_t check(pmpc_qp *q) {
 }
 
 /* C = chol(H), fz = C^-1 f, bt = b + tol; 0, or j + 1 if the j-th pivot is not > 0 */
-int64_t pmpc_factor(pmpc_qp *q) {
+__attribute__((noinline)) int64_t pmpc_factor(pmpc_qp *q) {
     int64_t n = q->n, r = 2 * (n + q->m);
     double *C = q->C;
     for (int64_t i = 0; i < r; ++i) q->bt[i] = q->b[i] + q->tol[i];
@@ -138,14 +141,14 @@ int64_t pmpc_factor(pmpc_qp *q) {
 }
 
 /* w = -C^-T fz and its row check; the number of violated rows */
-int64_t pmpc_free(pmpc_qp *q) {
+__attribute__((noinline)) int64_t pmpc_free(pmpc_qp *q) {
     for (int64_t i = 0; i < q->n; ++i) q->w[i] = -q->fz[i];
     bwd(q->n, q->C, q->w);
     return check(q);
 }
 
 /* x = Gam w + xhat and the soft general rows' violations of g (finite rho1 = soft) */
-void pmpc_finish(pmpc_qp *q) {
+__attribute__((noinline)) void pmpc_finish(pmpc_qp *q) {
     int64_t n = q->n, r = n + q->m;
     for (int64_t i = 0; i < q->nxs; ++i)
         q->x[i] = dot(q->glen[i], q->Gam + i * n, q->w) + q->xhat[i];
@@ -160,6 +163,16 @@ void pmpc_finish(pmpc_qp *q) {
             }
             q->slack[t * q->ng + j] = v;
         }
+}
+
+/* pmpc_factor, then pmpc_free and, if no row is violated, pmpc_finish: the solve of a QP
+   whose guessed active set is empty in one call. -1 if H is not > 0, else the number of
+   violated rows */
+int64_t pmpc_factor_free(pmpc_qp *q) {
+    if (pmpc_factor(q)) return -1;
+    int64_t nv = pmpc_free(q);
+    if (nv == 0) pmpc_finish(q);
+    return nv;
 }
 
 /* y := C^-1 a_p for row p of [I; A] */
@@ -307,7 +320,8 @@ def load():
     if not _LIB:
         lib = compiled_c("pmpc_daqp_kernels", SOURCE)
         if lib is not None:
-            for name in ("pmpc_factor", "pmpc_guess", "pmpc_free", "pmpc_finish"):
+            for name in ("pmpc_factor", "pmpc_guess", "pmpc_free", "pmpc_finish",
+                         "pmpc_factor_free"):
                 fn = getattr(lib, name)
                 fn.argtypes = [ctypes.POINTER(_Qp)]
                 fn.restype = None if name == "pmpc_finish" else ctypes.c_int64
@@ -385,6 +399,18 @@ class Workspace:
     def free(self) -> int:
         """The unconstrained minimiser into ``w``; the number of violated rows."""
         return self.lib.pmpc_free(self._ref)
+
+    def factor_free(self) -> int:
+        """:meth:`factor`, then :meth:`free` and, if it violates no row, the states and
+        slacks of :meth:`finish` (read them with :meth:`solution`): the unconstrained
+        minimiser's whole solve in one call. −1 if ``H`` is not ≻ 0, else the number of
+        violated rows."""
+        return self.lib.pmpc_factor_free(self._ref)
+
+    def solution(self) -> tuple[np.ndarray, np.ndarray]:
+        """The states and slacks of the last :meth:`finish` (or of a
+        :meth:`factor_free` that found no violated row), new arrays."""
+        return self.x.copy(), self.slack.copy()
 
     def finish(self) -> tuple[np.ndarray, np.ndarray]:
         """States ``Γ w + x̂`` (N+1, nx) and soft-row violations (N+1, ng) at ``w`` (the

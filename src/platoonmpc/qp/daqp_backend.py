@@ -128,6 +128,7 @@ class DaqpSolver(QpSolver):
         self._nrow = 0  # rows n + m; 0 until the first QP
         self._source: CondensedQp | None = None  # the QP the row data were built for
         self.last_rounds = self.last_rows = self.last_guesses = 0
+        self._g_at = self._finished = None  # the w that self._g / the native states are of
         self._stepped = False  # advance() is in use: shift only on a step's first QP
         self._new_step = True
         # one multi-right-hand-side triangular solve for the working rows only when BLAS
@@ -333,6 +334,29 @@ class DaqpSolver(QpSolver):
                 return w
         return None
 
+    def _factor_free(self, warm: bool, shift: bool) -> tuple[bool, np.ndarray | None]:
+        """:meth:`_factor` and :meth:`_guess` where the only guess is the empty active set
+        (no warm start, or none active last time): the unconstrained minimiser, with its
+        states and slacks, in one native call; the same outcome and state as those two.
+        Returns (``H`` ≻ 0, ``w`` or None)."""
+        ws = self._ws
+        nv = ws.factor_free()
+        self._C, self._fz = ws.C, ws.fz
+        if nv < 0:
+            return False, None
+        if not warm:
+            self._act, self._act_lam, self._act_data = np.zeros(0, dtype=int), np.zeros(0), None
+        self.last_guesses = 1  # the moved and the unmoved set are the same: one guess
+        if nv:
+            return True, None
+        moved = shift and self._prefer_shift  # the guess _guess tries first
+        self._prefer_shift = moved
+        if moved:
+            self._act, self._act_lam, self._act_data = self._no_rows, self._no_lams, None
+        w = ws.w.copy()
+        self._g_at = self._finished = w  # self._g holds [w; A w], ws the states and slacks
+        return True, w
+
     def _free(self, c: CondensedQp) -> np.ndarray | None:
         """The unconstrained minimiser ``w = −H⁻¹ f`` if it violates no row, else None."""
         if self._ws is not None:
@@ -527,17 +551,20 @@ class DaqpSolver(QpSolver):
         self._new_step = False
         solver_s, iters, rounds, exitflag = 0.0, 0, 0, _NONCONVEX
         w, act = self._no_solution, None
-        self._g_at = None
+        self._g_at = self._finished = None
         self.last_guesses = 0
         t1 = time.perf_counter()
-        if self._factor(c):
-            found = self._guess(c, warm, shift) if self.screen else None
-            if found is not None:  # no DAQP call
-                w, act, exitflag = found, self._act, 1
-                self._rows = act
-            else:
-                w, exitflag, rounds, iters, solver_s, lam_rows = self._working_set(
-                    c, self._warm_lam(shift) if warm else None)
+        if self._ws is not None and self.screen and not (warm and self._act.size):
+            factored, found = self._factor_free(warm, shift)  # the only guess: no active row
+        else:
+            factored = self._factor(c)
+            found = self._guess(c, warm, shift) if factored and self.screen else None
+        if found is not None:  # no DAQP call
+            w, act, exitflag = found, self._act, 1
+            self._rows = act
+        elif factored:
+            w, exitflag, rounds, iters, solver_s, lam_rows = self._working_set(
+                c, self._warm_lam(shift) if warm else None)
         t2 = time.perf_counter()
         status = (QpStatus.SOLVED if exitflag > 0 else
                   QpStatus.INACCURATE if exitflag == _ITERLIMIT else QpStatus.FAILED)
@@ -551,7 +578,9 @@ class DaqpSolver(QpSolver):
         self.last_rounds, self.last_rows = rounds, int(self._rows.size)
         if w is self._no_solution:
             w = w.copy()
-        if self._ws is not None and self._g_at is w:  # self._g holds [w; A w]
+        if self._finished is w:  # the states and slacks came with w (_factor_free)
+            x, slack = self._ws.solution()
+        elif self._ws is not None and self._g_at is w:  # self._g holds [w; A w]
             self._ws.w[:] = w
             x, slack = self._ws.finish()
         else:
