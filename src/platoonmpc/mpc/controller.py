@@ -42,6 +42,7 @@ import numpy as np
 
 from ..qp import QpStatus, make_solver
 from ..vehicle.params import VehicleParams
+from . import _native
 from .condensed import CondensedBuilder
 from .horizon import Context, RecedingHorizonController, StepResult, run_phases
 from .model import NX, Residual
@@ -85,6 +86,11 @@ class MpccController(RecedingHorizonController):
         self._D = np.empty(cfg.N + 1)  # the braking's D: applied, then per stage (buffers)
         self._wD = np.empty(cfg.N)
         self._rear_qp = self._rear_ub = self._rear_A = None  # views of _rear_rows
+        # the condensed QP's reach check in one native call (mpc/_native.py), if compiled
+        lib = _native.load() if self.condenser is not None else None
+        self._reach = None if lib is None else _native.Reach(
+            lib, self._ramp, params.D_min, float(self.problem.T_du[0]),
+            self.problem.P_rows[:-1, 10])
 
     def _braking_steps(self) -> np.ndarray:
         """Scaled steps ω_D (N,) of D for the hardest braking from the plan: D ramped from
@@ -108,6 +114,8 @@ class MpccController(RecedingHorizonController):
             if self.condenser is not None:
                 self._rear_ub = qp.ubA.reshape(N + 1, qp.row)[:, r]
                 self._rear_A = qp.A.reshape(N + 1, qp.row, N * nu)[:, r]
+                if self._reach is not None:
+                    self._reach.bind(self._rear_A, self._rear_ub, nu)
             else:
                 self._rear_ub, self._rear_A = qp.ug[:, -1], None
             self._rear_qp = qp
@@ -138,9 +146,14 @@ class MpccController(RecedingHorizonController):
         if s_max is self._no_front:
             return None
         ub = self._rear_rows(qp)[0]
-        reach = self._rear_values(qp, self._braking_steps())
-        if not (reach > ub).any():
-            return None
+        if self._reach is not None:  # the lines below in one native call (same numbers)
+            if not self._reach(self.u_prev[0]):
+                return None
+            reach = self._reach.reach
+        else:
+            reach = self._rear_values(qp, self._braking_steps())
+            if not (reach > ub).any():
+                return None
         orig = ub.copy()
         np.maximum(ub, reach, out=ub)
         return orig
