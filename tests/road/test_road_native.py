@@ -85,3 +85,19 @@ def test_point_projection_equals_the_float_path(road):
         want = numpy_path(road, "project_point", x, y, guess)
         assert np.array_equal(np.array(got), np.array(want))
         assert np.array_equal(np.signbit(got), np.signbit(want))
+
+
+@pytest.mark.parametrize("road", [OPEN, CLOSED], ids=["open", "closed"])
+def test_frame_columns_are_s_xy_heading_kappa_borders(road):
+    """PathFrame.columns(): a view of the table of a compiled frame, the same numbers as
+    stacking the fields (kernels, CasADi's buffers, NumPy with another size); a frame
+    whose fields were replaced stacks its own fields."""
+    s = np.linspace(10.0, 200.0, N)
+    frames = [road.frame(s), numpy_path(road, "frame", s), road.frame(s[:-1])]
+    for f in frames:
+        ref = np.column_stack([f.s, f.xy, f.heading, f.kappa, f.p_left, f.p_right])
+        assert np.array_equal(f.columns(), ref)
+    assert np.shares_memory(frames[0].columns(), frames[0].s)
+    moved = frames[0]._replace(s=frames[0].s + 1.0)
+    assert np.array_equal(moved.columns()[:, 0], frames[0].s + 1.0)
+    assert np.array_equal(moved.columns()[:, 1:], frames[0].columns()[:, 1:])

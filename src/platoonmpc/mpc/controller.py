@@ -183,7 +183,7 @@ class MpccController(RecedingHorizonController):
             self.xbar[-1, 3:6] += tight.gp_rows[-1, :3]
         if tight is not None:  # the friction rows' margin β σ_ax,t (III-B.4, mpc/stage.py)
             self.problem.P_rows[:, P_FRIC] = tight.friction_margin
-        xbar, ubar = self.xbar.copy(), self.ubar.copy()
+        xbar, ubar = self.xbar, self.ubar  # each pass's plan a new array: the step's own
         worst, qp_ms, build_ms, iters, sol = QpStatus.SOLVED, 0.0, 0.0, 0, None
         solver_ms, relaxed = 0.0, 0
         self.solver.advance()  # a new control step: warm starts move one stage
@@ -221,8 +221,8 @@ class MpccController(RecedingHorizonController):
                 relaxed, slack = 1, sol.slack.copy()
                 slack[:, -1] = np.maximum(self._rear_values(qp, None, sol.u) - orig, 0.0)
             dxi = sol.x * self.problem.T_xi  # the state step in physical units (unscale)
-            xbar[:, :NX] += dxi[:, :NX]
-            ubar += dxi[1:, NX:]
+            xbar = xbar + dxi[:, :NX]  # (xbar is all NX states)
+            ubar = ubar + dxi[1:, NX:]
         self.last_qp, self.last_solution = qp, sol
         self.counters["rear_within_reach"] += relaxed
         u = None

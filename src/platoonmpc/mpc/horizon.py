@@ -402,7 +402,7 @@ class RecedingHorizonController:
             sig_front = 0.0
             if ctx.front_sigma is not None:
                 sig_front = np.asarray(ctx.front_sigma, float)
-                if not (sig_front <= cap).all():    # NaN counts too (fmin drops it)
+                if not sig_front.max() <= cap:    # a NaN too (it is the max; fmin drops it)
                     self._saturated += int((~(sig_front <= cap)).sum())
                     sig_front = np.fmin(sig_front, cap)
             sig_ego = 0.0 if tight is None else np.fmin(tight.sigma_s, cap)  # (cap > 0)

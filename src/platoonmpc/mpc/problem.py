@@ -99,12 +99,7 @@ class MpccProblem:
         P[7:10, 1:] = ubar.T
         np.subtract(P[7:10, 1:], P[7:10, :N], out=P[10:13, :N])  # Δu_t (P[10:13, N] = 0)
         P[13:20, :N] = xbar[1:].T
-        P[st.P_S0] = frame.s
-        P[st.P_R0] = frame.xy.T
-        P[st.P_PHI0] = frame.heading
-        P[st.P_KAP] = frame.kappa
-        P[st.P_PL] = frame.p_left.T
-        P[st.P_PR] = frame.p_right.T
+        self.P_rows[:, st.P_FRAME] = frame.columns()  # s, r0, Φ0, κ, p_L, p_R
         P[st.P_SREF] = s_ref
         P[st.P_MARGIN] = lane_margin
         P[st.P_SMAX] = s_max

@@ -80,6 +80,8 @@ NXI = NX + NU  # OCP state ξ = [x; u_prev]
 P_XI, P_W, P_XN = slice(0, 10), slice(10, 13), slice(13, 20)
 P_S0, P_R0, P_PHI0, P_KAP, P_PL, P_PR = 20, slice(21, 23), 23, 24, slice(25, 27), slice(27, 29)
 P_SREF, P_MARGIN, P_SMAX, P_WF = 29, 30, 31, 32
+P_FRAME = slice(P_S0, P_PR.stop)  # the road frame's rows, in PathFrame.columns() order
+assert (P_R0.start, P_PHI0, P_KAP, P_PL.start, P_PR.start) == tuple(P_S0 + k for k in (1, 3, 4, 5, 7))
 P_GP = slice(33, 57)  # linearised GP mean at the stage's point: μ̄ (3), J̄ (3×7, row major)
 P_FRIC = 57           # GP on: friction margin β σ_ax,t of the stage [m/s²] (module notes)
 NP = 58

@@ -123,6 +123,13 @@ class ArcSpline:
         k = self._cols[i]
         return [((k[r] * u + k[9 + r]) * u + k[18 + r]) * u + k[27 + r] for r in rows]
 
+    def eval_point_row(self, s: float, r: int) -> float:
+        """Row ``r`` of :meth:`eval_point` at one reduced ``s`` (same operations)."""
+        i = min(int(s * (1.0 / self.h)), self.m - 1)
+        u = s - i * self.h
+        k = self._cols[i]
+        return ((k[r] * u + k[9 + r]) * u + k[18 + r]) * u + k[27 + r]
+
     def eval(self, s: np.ndarray) -> np.ndarray:
         """Rows ``[x, y, Φ, x', y', Φ', x'', y'', Φ'']`` (9, n) at reduced flat ``s``.
 

@@ -63,6 +63,25 @@ class PathFrame(NamedTuple):
     p_left: np.ndarray
     p_right: np.ndarray
 
+    def columns(self) -> np.ndarray:
+        """``s, x, y, Φ, κ, p_L (2), p_R (2)`` of a 1-D frame as the columns of one (n, 9)
+        array: a view of the frame's table where the frame is one (:meth:`Centerline.frame`
+        evaluated in compiled code), else a new array."""
+        return np.column_stack([self.s, self.xy, self.heading, self.kappa, self.p_left,
+                                self.p_right])
+
+
+class _TableFrame(PathFrame):
+    """A :class:`PathFrame` whose fields are the columns of one frame table (n, 13)
+    ``table`` (:func:`_as_frame`): :meth:`columns` is a view of it."""
+
+    def columns(self) -> np.ndarray:
+        return self.table[:, :9]
+
+    @classmethod
+    def _make(cls, iterable) -> PathFrame:  # (``_replace``: fields that are not the table's)
+        return PathFrame._make(iterable)
+
 
 class Frenet(NamedTuple):
     """Frenet coordinates of a point: progress ``s`` [m], contouring ``e_c`` [m, left
@@ -509,9 +528,10 @@ class Centerline:
 
     def heading_point(self, s: float) -> float:
         """:meth:`heading` [rad] at one progress ``s`` [m], in floats."""
-        red, lap = self._fit.reduce_point(float(s))
-        (head,) = self._fit.eval_point_rows(red, _HEADING_ROW)
-        return head if lap is None else head + lap * self._fit.turn
+        fit = self._fit
+        red, lap = fit.reduce_point(float(s))
+        head = fit.eval_point_row(red, _HEADING_ROW)
+        return head if lap is None else head + lap * fit.turn
 
     def _global_guess(self, pts: np.ndarray) -> np.ndarray:
         _, idx = self._tree.query(pts.T)
@@ -633,9 +653,12 @@ def register_frame_size(n: int) -> None:
 
 
 def _as_frame(out: np.ndarray) -> PathFrame:
-    """The :class:`PathFrame` of a frame table (n, 13) (views of its columns)."""
-    return PathFrame(out[:, 0], out[:, 1:3], out[:, 9:11], out[:, 11:13], out[:, 3],
-                     out[:, 4], out[:, 5:7], out[:, 7:9])
+    """The :class:`PathFrame` of a frame table (n, 13) (views of its columns; the table is
+    the frame's ``table``, whose first 9 columns are :meth:`PathFrame.columns`)."""
+    frame = _TableFrame(out[:, 0], out[:, 1:3], out[:, 9:11], out[:, 11:13], out[:, 3],
+                        out[:, 4], out[:, 5:7], out[:, 7:9])
+    frame.table = out
+    return frame
 
 
 def _kappa(out: np.ndarray) -> np.ndarray:
@@ -644,7 +667,7 @@ def _kappa(out: np.ndarray) -> np.ndarray:
 
 
 _XY_ROWS = (0, 1, 3, 4, 6, 7)  # x, y and their first and second derivatives (table rows)
-_HEADING_ROW = (2,)
+_HEADING_ROW = 2
 
 _ROT90 = np.array([[0.0, 1.0], [-1.0, 0.0]])  # row vector t @ _ROT90 = t rotated by +90°
 
