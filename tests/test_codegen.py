@@ -92,23 +92,3 @@ def test_buffered_call_equals_the_dm_call():
     np.testing.assert_allclose(outs[1], np.asarray(ref[1]).ravel(), atol=1e-15)
     np.testing.assert_allclose(outs[2].T, np.asarray(ref[2]), atol=1e-15)
     assert b(2 * xv, Mv.T)[0] == pytest.approx(2 * np.asarray(ref[0]).ravel())  # reusable
-
-
-@pytest.mark.skipif(codegen.find_compiler() is None, reason="no C compiler on this machine")
-def test_extra_flags_build_their_own_library_and_a_rejected_one_is_dropped(tmp_path, monkeypatch):
-    """compiled_c(…, flags): a library of its own in the cache (the flags are part of the
-    key); flags the compiler rejects are dropped (a build without them), with no warning."""
-    monkeypatch.setenv("PLATOONMPC_CACHE", str(tmp_path))
-    src = "double twice(double x) { return 2.0 * x; }\n"
-    plain = codegen.compiled_c("twice", src)
-    short = codegen.compiled_c("twice", src, codegen.SHORT_VECTORS)
-    for lib in (plain, short):
-        lib.twice.restype, lib.twice.argtypes = ctypes.c_double, [ctypes.c_double]
-        assert lib.twice(1.5) == 3.0
-    libs = list((tmp_path / "codegen").glob("twice_*.so"))
-    assert len(libs) == (2 if codegen.SHORT_VECTORS else 1)
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")
-        bad = codegen.compiled_c("twice", src, ("-fno-such-flag-at-all",))
-    bad.twice.restype, bad.twice.argtypes = ctypes.c_double, [ctypes.c_double]
-    assert bad.twice(2.0) == 4.0

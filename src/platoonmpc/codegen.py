@@ -38,15 +38,6 @@ _WARNED = False
 _ANNOUNCED = False
 log = logging.getLogger(__name__)
 _CFLAGS = ("-O3", "-fPIC", "-shared", "-march=native")
-SHORT_VECTORS = ("-mprefer-vector-width=128",) if platform.machine().lower() in (
-    "x86_64", "amd64") else ()
-"""Extra flags (x86-64) for long straight-line code: SIMD at most 128 bits wide instead of
-the width ``-march=native`` prefers. The SLP vectoriser only forms narrower groups; each
-lane's operations, fused multiply-adds included, stay those of the wider code (the same
-numbers: the condensing's outputs compared bit for bit on the 540 QPs of a platoon run,
-straight-line code whose operations do not depend on the data). Measured on the condensing
-(AMD EPYC, Zen 4): 25.2 → 23.0 µs hot, 223 → 169 µs with its 0.75 MB of code out of the
-caches. Where the compiler rejects them the build fails and the caller falls back."""
 
 
 def cache_dir() -> Path:
@@ -111,18 +102,17 @@ def casadi_source(fn: ca.Function) -> str:
         return Path(tmp, cname).read_text()
 
 
-def compiled_c(name: str, source: str, flags: tuple[str, ...] = ()) -> ctypes.CDLL | None:
+def compiled_c(name: str, source: str) -> ctypes.CDLL | None:
     """Hand-written C ``source`` compiled to a cached shared library, loaded with ctypes.
 
-    Same cache, compiler and flags as :func:`compiled` (``flags`` appended, e.g.
-    :data:`SHORT_VECTORS`); None (after the same single warning) where :func:`compiled`
-    would fall back to interpreted functions — the caller then uses its NumPy
-    implementation of the same computation.
+    Same cache, compiler and flags as :func:`compiled`; None (after the same single
+    warning) where :func:`compiled` would fall back to interpreted functions — the caller
+    then uses its NumPy implementation of the same computation.
     """
     if os.environ.get("PLATOONMPC_NO_CODEGEN") == "1":
         _warn_once("code generation disabled by PLATOONMPC_NO_CODEGEN=1")
         return None
-    lib = _library(name, source.encode(), tuple(flags))
+    lib = _library(name, source.encode())
     return None if lib is None else ctypes.CDLL(str(lib))
 
 
@@ -180,16 +170,15 @@ def host_target(cc: str) -> str:
     return platform.machine()
 
 
-def _library(name: str, source: bytes, flags: tuple[str, ...] = ()) -> Path | None:
-    """Path of the shared library built from C ``source`` (cached) with the flags
-    ``_CFLAGS + flags``; None if it cannot be built (warned once)."""
+def _library(name: str, source: bytes) -> Path | None:
+    """Path of the shared library built from C ``source`` (cached); None if it cannot be
+    built (warned once)."""
     global _ANNOUNCED
     cc = find_compiler()
     if cc is None:
         _warn_once("no C compiler found")
         return None
-    cflags = _CFLAGS + flags
-    command = " ".join((cc,) + cflags) + "\n" + host_target(cc)
+    command = " ".join((cc,) + _CFLAGS) + "\n" + host_target(cc)
     key = hashlib.sha256(source + command.encode()).hexdigest()[:20]
     lib = cache_dir() / f"{name}_{key}.so"
     if not lib.exists():
@@ -204,12 +193,9 @@ def _library(name: str, source: bytes, flags: tuple[str, ...] = ()) -> Path | No
             src = Path(tmp, f"{name}.c")
             src.write_bytes(source)
             out = Path(tmp, lib.name)
-            proc = subprocess.run([cc, *cflags, str(src), "-o", str(out)],
+            proc = subprocess.run([cc, *_CFLAGS, str(src), "-o", str(out)],
                                   capture_output=True, text=True)
             if proc.returncode != 0:
-                if flags:  # the extra flags rejected (an old compiler): without them
-                    log.debug("compiling %s with %s failed; without them", name, flags)
-                    return _library(name, source)
                 _warn_once(f"compiling {name} failed ({proc.stderr.strip()[:200]})")
                 return None
             os.replace(out, lib)  # atomic: concurrent builders never see a partial file
@@ -365,13 +351,12 @@ class CompiledCall:
         return evaluate
 
 
-def compiled_call(fn: ca.Function, flags: tuple[str, ...] = ()) -> CompiledCall | None:
+def compiled_call(fn: ca.Function) -> CompiledCall | None:
     """:class:`CompiledCall` of ``fn`` (an MX function of calls: :func:`direct_outputs`),
-    compiled with the extra ``flags``, or None where :func:`compiled` would fall back (no
-    compiler, disabled, failed)."""
+    or None where :func:`compiled` would fall back (no compiler, disabled, failed)."""
     if os.environ.get("PLATOONMPC_NO_CODEGEN") == "1":
         _warn_once("code generation disabled by PLATOONMPC_NO_CODEGEN=1")
         return None
     source, _ = direct_outputs(casadi_source(fn), fn.name())
-    lib = compiled_c(f"{fn.name()}_direct", source, flags)
+    lib = compiled_c(f"{fn.name()}_direct", source)
     return None if lib is None else CompiledCall(fn, lib)

@@ -57,7 +57,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from ..codegen import SHORT_VECTORS, compiled, compiled_call
+from ..codegen import compiled, compiled_call
 from ..qp.condensed import CondensedQp
 from . import stage as st
 from .problem import MpccProblem
@@ -342,7 +342,7 @@ class CondensedBuilder:
                tuple((k, v.tobytes()) for k, v in sorted(pat.items())))
         if key not in _COMPILED:  # building and hashing the code takes seconds: once per process
             fn, zero_rows, targets = self._function(problem, box)
-            direct = compiled_call(fn, SHORT_VECTORS)  # (faster, the same numbers)
+            direct = compiled_call(fn)
             nnz = [fn.nnz_out(i) for i in range(fn.n_out())]  # (each a SWIG call: once)
             _COMPILED[key] = (direct if direct is not None else compiled(fn), zero_rows,
                               [(name, off, n) for (name, off), n in zip(targets, nnz)])
