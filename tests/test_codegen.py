@@ -92,3 +92,37 @@ def test_buffered_call_equals_the_dm_call():
     np.testing.assert_allclose(outs[1], np.asarray(ref[1]).ravel(), atol=1e-15)
     np.testing.assert_allclose(outs[2].T, np.asarray(ref[2]), atol=1e-15)
     assert b(2 * xv, Mv.T)[0] == pytest.approx(2 * np.asarray(ref[0]).ravel())  # reusable
+
+
+_EXT = r"""
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+static PyObject *twice(PyObject *self, PyObject *arg) {
+    return PyFloat_FromDouble(2.0 * PyFloat_AsDouble(arg));
+}
+static PyMethodDef methods[] = {{"twice", twice, METH_O, NULL}, {NULL, NULL, 0, NULL}};
+static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "cg_test_ext", NULL, -1, methods};
+PyMODINIT_FUNC PyInit_cg_test_ext(void) { return PyModule_Create(&module); }
+"""
+
+
+@pytest.mark.skipif(codegen.find_compiler() is None, reason="no C compiler on this machine")
+def test_compiled_extension_is_built_cached_and_imported(tmp_path, monkeypatch):
+    monkeypatch.setenv("PLATOONMPC_CACHE", str(tmp_path))
+    mod = codegen.compiled_extension("cg_test_ext", _EXT)
+    if mod is None:
+        pytest.skip("no Python headers on this machine")
+    assert mod.twice(1.5) == 3.0
+    (lib,) = (tmp_path / "codegen").glob("cg_test_ext_*.so")
+    stamp = lib.stat().st_mtime_ns
+    assert codegen.compiled_extension("cg_test_ext", _EXT).twice(2.0) == 4.0
+    assert lib.stat().st_mtime_ns == stamp  # from the cache
+
+
+def test_compiled_extension_is_none_without_headers_or_codegen(tmp_path, monkeypatch):
+    monkeypatch.setenv("PLATOONMPC_CACHE", str(tmp_path))
+    monkeypatch.setattr(codegen.sysconfig, "get_paths", lambda: {"include": str(tmp_path)})
+    assert codegen.compiled_extension("cg_test_ext", _EXT) is None
+    monkeypatch.setenv("PLATOONMPC_NO_CODEGEN", "1")
+    monkeypatch.setattr(codegen, "_WARNED", True)  # (its one warning is tested above)
+    assert codegen.compiled_extension("cg_test_ext", _EXT) is None

@@ -18,6 +18,8 @@ from __future__ import annotations
 import ctypes
 import functools
 import hashlib
+import importlib.machinery
+import importlib.util
 import logging
 import os
 import platform
@@ -25,6 +27,7 @@ import re
 import shlex
 import shutil
 import subprocess
+import sysconfig
 import tempfile
 import threading
 import warnings
@@ -116,6 +119,32 @@ def compiled_c(name: str, source: str) -> ctypes.CDLL | None:
     return None if lib is None else ctypes.CDLL(str(lib))
 
 
+def compiled_extension(name: str, source: str):
+    """Hand-written C ``source`` of a CPython extension module ``name`` (defining
+    ``PyInit_<name>``), compiled like :func:`compiled_c` against this interpreter's headers
+    (the cache key holds their path, so a library is never loaded into another Python)
+    and imported; None where :func:`compiled_c` would return None, or without the headers
+    (no warning: the caller keeps its NumPy path, which is the reference).
+
+    For kernels called with NumPy arrays that are new at every call: the buffer protocol
+    gives their memory at ≈ 0.05 µs per array, where ctypes needs ≈ 1 µs (``.ctypes``).
+    """
+    if os.environ.get("PLATOONMPC_NO_CODEGEN") == "1":
+        _warn_once("code generation disabled by PLATOONMPC_NO_CODEGEN=1")
+        return None
+    include = sysconfig.get_paths().get("include")
+    if not include or not Path(include, "Python.h").exists():
+        return None
+    lib = _library(name, source.encode(), (f"-I{include}",))
+    if lib is None:
+        return None
+    loader = importlib.machinery.ExtensionFileLoader(name, str(lib))
+    spec = importlib.util.spec_from_file_location(name, str(lib), loader=loader)
+    module = importlib.util.module_from_spec(spec)
+    loader.exec_module(module)
+    return module
+
+
 _ONCE: dict = {}  # name -> library or None (once tried)
 _ONCE_LOCK = threading.Lock()
 
@@ -170,15 +199,16 @@ def host_target(cc: str) -> str:
     return platform.machine()
 
 
-def _library(name: str, source: bytes) -> Path | None:
-    """Path of the shared library built from C ``source`` (cached); None if it cannot be
-    built (warned once)."""
+def _library(name: str, source: bytes, flags: tuple[str, ...] = ()) -> Path | None:
+    """Path of the shared library built from C ``source`` with ``_CFLAGS + flags``
+    (cached); None if it cannot be built (warned once)."""
     global _ANNOUNCED
     cc = find_compiler()
     if cc is None:
         _warn_once("no C compiler found")
         return None
-    command = " ".join((cc,) + _CFLAGS) + "\n" + host_target(cc)
+    cflags = _CFLAGS + flags
+    command = " ".join((cc,) + cflags) + "\n" + host_target(cc)
     key = hashlib.sha256(source + command.encode()).hexdigest()[:20]
     lib = cache_dir() / f"{name}_{key}.so"
     if not lib.exists():
@@ -193,7 +223,7 @@ def _library(name: str, source: bytes) -> Path | None:
             src = Path(tmp, f"{name}.c")
             src.write_bytes(source)
             out = Path(tmp, lib.name)
-            proc = subprocess.run([cc, *_CFLAGS, str(src), "-o", str(out)],
+            proc = subprocess.run([cc, *cflags, str(src), "-o", str(out)],
                                   capture_output=True, text=True)
             if proc.returncode != 0:
                 _warn_once(f"compiling {name} failed ({proc.stderr.strip()[:200]})")
@@ -227,6 +257,11 @@ class Buffered:
     def __call__(self, *args) -> list[np.ndarray]:
         for dst, src in zip(self.inputs, args):
             dst[...] = src
+        self._eval()
+        return self.outputs
+
+    def evaluate(self) -> list[np.ndarray]:
+        """:meth:`__call__` on the inputs as they are (the caller wrote :attr:`inputs`)."""
         self._eval()
         return self.outputs
 

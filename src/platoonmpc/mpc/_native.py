@@ -22,7 +22,8 @@ import ctypes
 
 import numpy as np
 
-from ..codegen import compiled_c_once
+from ..codegen import compiled_c_once, compiled_extension
+from . import stage as st
 
 SOURCE = r"""
 #ifdef __clang__
@@ -68,6 +69,131 @@ int64_t pmpc_reach(const reach_t *q, double d_applied) {
     return hit;
 }
 """
+
+_GLUE = r"""
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <string.h>
+
+/* the memory of a float64 array of shape (n0,) (n1 < 0) or (n0, n1), any strides
+   (n0 < 0: any first extent) */
+static int view(PyObject *o, Py_buffer *b, Py_ssize_t n0, Py_ssize_t n1, int writable) {
+    if (PyObject_GetBuffer(o, b, PyBUF_STRIDES | PyBUF_FORMAT | (writable ? PyBUF_WRITABLE : 0)) < 0)
+        return -1;
+    int nd = n1 < 0 ? 1 : 2;
+    if (b->ndim != nd || b->itemsize != 8 || b->format == NULL || strcmp(b->format, "d") != 0
+            || (n0 >= 0 && b->shape[0] != n0) || (nd == 2 && b->shape[1] != n1)) {
+        PyBuffer_Release(b);
+        PyErr_SetString(PyExc_ValueError, "a float64 array of another shape");
+        return -1;
+    }
+    return 0;
+}
+
+#define AT1(v, i) (*(double *)((char *)(v).buf + (i) * (v).strides[0]))
+#define AT2(v, i, j) (*(double *)((char *)(v).buf + (i) * (v).strides[0] + (j) * (v).strides[1]))
+
+/* fill(P_rows, xbar, ubar, u_prev, frame_cols, s_ref, margin, s_max): MpccProblem.fill's
+   assignments, P_rows (N+1, NP) row-major */
+static PyObject *fill(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    Py_buffer v[8];
+    int got = 0;
+    if (nargs != 8) {
+        PyErr_SetString(PyExc_TypeError, "fill takes 8 arrays");
+        return NULL;
+    }
+    if (view(args[0], &v[0], -1, 58, 1) < 0) return NULL;
+    got = 1;
+    Py_ssize_t n = v[0].shape[0], N = n - 1;
+    const Py_ssize_t n0[8] = {0, n, N, 3, n, n, n, n}, n1[8] = {0, 7, 3, -1, 9, -1, -1, -1};
+    for (; got < 8; ++got)
+        if (view(args[got], &v[got], n0[got], n1[got], 0) < 0) break;
+    if (got == 8 && v[0].strides[1] == 8) {
+        for (Py_ssize_t t = 0; t <= N; ++t) {
+            double *row = &AT2(v[0], t, 0);
+            for (int j = 0; j < 7; ++j) row[j] = AT2(v[1], t, j);
+            for (int j = 0; j < 3; ++j) row[7 + j] = t == 0 ? AT1(v[3], j) : AT2(v[2], t - 1, j);
+            for (int j = 0; j < 9; ++j) row[20 + j] = AT2(v[4], t, j);
+            row[29] = AT1(v[5], t);
+            row[30] = AT1(v[6], t);
+            row[31] = AT1(v[7], t);
+        }
+        for (Py_ssize_t t = 0; t < N; ++t) {  /* after all u_{t-1}: as NumPy, u_t - u_{t-1} */
+            double *row = &AT2(v[0], t, 0), *next = &AT2(v[0], t + 1, 0);
+            for (int j = 0; j < 3; ++j) row[10 + j] = next[7 + j] - row[7 + j];
+            for (int j = 0; j < 7; ++j) row[13 + j] = AT2(v[1], t + 1, j);
+        }
+    } else if (got == 8) {
+        PyErr_SetString(PyExc_ValueError, "P_rows must have contiguous rows");
+    }
+    for (int i = 0; i < got; ++i) PyBuffer_Release(&v[i]);
+    if (PyErr_Occurred()) return NULL;
+    Py_RETURN_NONE;
+}
+
+/* shift(xbar, ubar, in_x, in_u[, in_up]): the plan one stage on (the last rows kept),
+   then the model's inputs: the new last-but-one state, the last input (and the one
+   before it) */
+static PyObject *shift(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    Py_buffer v[5];
+    int got = 0;
+    if (nargs != 4 && nargs != 5) {
+        PyErr_SetString(PyExc_TypeError, "shift takes 4 or 5 arrays");
+        return NULL;
+    }
+    if (view(args[1], &v[1], -1, 3, 1) < 0) return NULL;
+    Py_ssize_t N = v[1].shape[0];
+    if (N < 2) {
+        PyBuffer_Release(&v[1]);
+        PyErr_SetString(PyExc_ValueError, "a plan of 2 stages or more");
+        return NULL;
+    }
+    if (view(args[0], &v[0], N + 1, 7, 1) < 0) {
+        PyBuffer_Release(&v[1]);
+        return NULL;
+    }
+    const Py_ssize_t n0[5] = {0, 0, 7, 3, 3};
+    for (got = 2; got < nargs; ++got)
+        if (view(args[got], &v[got], n0[got], -1, 1) < 0) break;
+    if (got == nargs) {
+        for (Py_ssize_t t = 0; t < N; ++t)
+            for (int j = 0; j < 7; ++j) AT2(v[0], t, j) = AT2(v[0], t + 1, j);
+        for (Py_ssize_t t = 0; t + 1 < N; ++t)
+            for (int j = 0; j < 3; ++j) AT2(v[1], t, j) = AT2(v[1], t + 1, j);
+        for (int j = 0; j < 7; ++j) AT1(v[2], j) = AT2(v[0], N - 1, j);
+        for (int j = 0; j < 3; ++j) AT1(v[3], j) = AT2(v[1], N - 1, j);
+        if (nargs == 5)
+            for (int j = 0; j < 3; ++j) AT1(v[4], j) = AT2(v[1], N - 2, j);
+    }
+    for (int i = 0; i < got; ++i) PyBuffer_Release(&v[i]);
+    if (PyErr_Occurred()) return NULL;
+    Py_RETURN_NONE;
+}
+
+static PyMethodDef methods[] = {
+    {"fill", (PyCFunction)(void (*)(void))fill, METH_FASTCALL, "MpccProblem.fill's assignments"},
+    {"shift", (PyCFunction)(void (*)(void))shift, METH_FASTCALL, "the plan's shift"},
+    {NULL, NULL, 0, NULL}};
+
+static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "pmpc_glue", NULL, -1, methods};
+
+PyMODINIT_FUNC PyInit_pmpc_glue(void) { return PyModule_Create(&module); }
+"""
+
+# the stage-parameter layout fill writes (mpc/stage.py)
+assert (st.P_XI, st.P_W, st.P_XN, st.P_FRAME, st.P_SREF, st.P_MARGIN, st.P_SMAX, st.NP) == (
+    slice(0, 10), slice(10, 13), slice(13, 20), slice(20, 29), 29, 30, 31, 58)
+
+_GLUE_MODULE: list = []  # [module or None] once tried
+
+
+def glue():
+    """The controller's glue kernels (a compiled extension module: ``fill``, ``shift``), or
+    None where code generation or Python's headers are unavailable."""
+    if not _GLUE_MODULE:
+        _GLUE_MODULE.append(compiled_extension("pmpc_glue", _GLUE))
+    return _GLUE_MODULE[0]
+
 
 _P = ctypes.c_void_p
 

@@ -59,6 +59,7 @@ from ..qp import QpStatus
 from ..road.centerline import register_frame_size
 from ..vehicle.nominal import NominalModel
 from ..vehicle.params import VehicleParams
+from . import _native
 from .gp_layer import GpLayer, Tightening, load_gp
 from .gp_trust import GpTrust
 from .model import NU, NX, Residual, augmented_step, residual_kind
@@ -267,6 +268,7 @@ class RecedingHorizonController:
             self._g_cruise = Buffered(_step_function(params, cfg.Ts, cfg.n_sub, residual, None))
             self._v_cruise = cruise_speed(cfg)
         self._lagged = residual_kind(residual) == "lagged"  # g also takes u_prev
+        self._glue = _native.glue()  # the shift in one native call, if compiled
         lim = cfg.limits
         self.u_lb = np.array([params.D_min, -params.delta_max, 0.0])
         self.u_ub = np.array([params.D_max, params.delta_max, lim.v_theta_max])
@@ -338,6 +340,15 @@ class RecedingHorizonController:
 
     def _shift(self) -> None:
         """Plan one stage on; the new tail state from ``g`` with the last input repeated."""
+        if self._glue is not None:  # the shifts and g's inputs in one native call
+            g = self._g_cruise if self.xbar[-1, 3] >= self._v_cruise else self._g  # (x̄_N−1 to be)
+            try:
+                self._glue.shift(self.xbar, self.ubar, *g.inputs)
+            except (TypeError, ValueError, BufferError):  # a plan of other arrays: NumPy below
+                pass
+            else:
+                self.xbar[-1] = g.evaluate()[0]
+                return
         self.xbar[:-1] = self.xbar[1:]
         self.ubar[:-1] = self.ubar[1:]
         args = (self.xbar[-2], self.ubar[-1]) + ((self.ubar[-2],) if self._lagged else ())

@@ -12,7 +12,7 @@ import numpy as np
 
 from ..qp.ocp import OcpQp
 from ..vehicle.params import VehicleParams
-from . import stage as st
+from . import _native, stage as st
 from .model import NU, NX, Residual
 from .settings import MpccConfig
 
@@ -55,6 +55,8 @@ class MpccProblem:
         self.qp.rho1[:], self.qp.rho2[:] = rho[:, 0], rho[:, 1]
         self.P_rows = np.zeros((N + 1, st.NP))  # one row per stage (CasADi's column-major P)
         self._P = self.P_rows.T
+        self._u_ext = self._P[7:10].T  # u_{t−1}, t = 0..N (fill's return value)
+        self._glue = _native.glue()  # fill's assignments in one native call, if compiled
         self._P[st.P_WF] = 1.0  # constant rows: the terminal weight factor, Δu_N = 0
         self._P[st.P_WF, -1] = cfg.weights.terminal_factor
         self.last_blocks: dict[str, np.ndarray] = {}
@@ -92,7 +94,20 @@ class MpccProblem:
 
     def fill(self, xbar: np.ndarray, ubar: np.ndarray, u_prev: np.ndarray, frame,
              s_ref: np.ndarray, lane_margin: np.ndarray, s_max: np.ndarray) -> np.ndarray:
-        """Write the stage parameters (``P_rows``) of :meth:`build`; returns ``u_{t−1}``, (N+1, 3)."""
+        """Write the stage parameters (``P_rows``) of :meth:`build`; returns ``u_{t−1}``, (N+1, 3).
+
+        The assignments below run in one native call (:func:`~platoonmpc.mpc._native.glue`,
+        the same copies and differences) where it is compiled and the arguments are float
+        arrays of the stated shapes; anything else (a list, another dtype) takes NumPy's
+        conversions below.
+        """
+        if self._glue is not None:
+            try:
+                self._glue.fill(self.P_rows, xbar, ubar, u_prev, frame.columns(), s_ref,
+                                lane_margin, s_max)
+                return self._u_ext
+            except (TypeError, ValueError, BufferError):
+                pass
         P, N = self._P, self.cfg.N
         P[0:7] = xbar.T
         P[7:10, 0] = u_prev  # u_{t-1}, t = 0..N
@@ -103,7 +118,7 @@ class MpccProblem:
         P[st.P_SREF] = s_ref
         P[st.P_MARGIN] = lane_margin
         P[st.P_SMAX] = s_max
-        return P[7:10].T
+        return self._u_ext
 
     def unscale(self, zx: np.ndarray, zu: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Steps ``(δξ, δΔu)`` in physical units from the scaled QP solution."""
