@@ -101,3 +101,18 @@ def test_frame_columns_are_s_xy_heading_kappa_borders(road):
     moved = frames[0]._replace(s=frames[0].s + 1.0)
     assert np.array_equal(moved.columns()[:, 0], frames[0].s + 1.0)
     assert np.array_equal(moved.columns()[:, 1:], frames[0].columns()[:, 1:])
+
+
+@pytest.mark.parametrize("road", [OPEN, CLOSED], ids=["open", "closed"])
+def test_heading_point_equals_the_float_path(road):
+    """Beyond an open road's ends, laps of a closed one, signed zeros; a NaN raises on both
+    paths (the kernel declines, Python's int() raises)."""
+    rng = np.random.default_rng(8)
+    L = road.length
+    for trial in range(2000):
+        s = [rng.uniform(-50, L + 50), rng.uniform(-5 * L, 5 * L), -0.0, 0.0, L][trial % 5]
+        got, want = road.heading_point(s), numpy_path(road, "heading_point", s)
+        assert np.array_equal(got, want) and np.signbit(got) == np.signbit(want)
+    assert road._kernels(N).heading_point(float("nan")) is None
+    with pytest.raises(ValueError):
+        road.heading_point(float("nan"))

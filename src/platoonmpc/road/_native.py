@@ -37,7 +37,7 @@ import threading
 import casadi as ca
 import numpy as np
 
-from ..codegen import casadi_source, compiled_c_once
+from ..codegen import casadi_source, compiled_c_once, compiled_extension
 
 _KERNELS = r"""
 #ifdef __clang__
@@ -215,7 +215,91 @@ int64_t pmpc_project_point(const road_t *r, double x, double y, double s, int64_
     out[3] = ok;
     return 0;
 }
+
+/* Centerline.heading_point at s (Python's float operations); 1 where Python would raise
+   (a NaN or infinite index), else 0 */
+int64_t pmpc_heading_point(const road_t *r, double s, double *out) {
+    double red, lap = 0.0;
+    if (r->closed) {
+        double v = s * r->inv_length;
+        if (isnan(v) || isinf(v)) return 1;
+        lap = floor(v);
+        red = s - lap * r->length;
+    } else {
+        red = 0.0 > s ? 0.0 : s;
+        red = r->length < red ? r->length : red;
+    }
+    double v = red * r->inv_h;
+    if (isnan(v) || isinf(v)) return 1;
+    int64_t i = (int64_t)v;
+    i = r->m - 1 < i ? r->m - 1 : i;
+    double u = red - (double)i * r->h;
+    const double *k = r->rows + 36 * i;
+    double head = ((k[2] * u + k[11]) * u + k[20]) * u + k[29];
+    out[0] = r->closed ? head + lap * r->turn : head;
+    return 0;
+}
 """
+
+_CALLS = r"""
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <stdint.h>
+
+typedef int64_t (*point_fn)(const void *, double, double, double, int64_t, double, double,
+                            double *);
+typedef int64_t (*heading_fn)(const void *, double, double *);
+
+/* project_point(fn, road, x, y, s, max_iter, tol, max_step): (s, e_c, e_l, ok) of the
+   kernel fn (pmpc_project_point) on the road struct, or None where it returns nonzero */
+static PyObject *project_point(PyObject *self, PyObject *const *a, Py_ssize_t n) {
+    if (n != 8) {
+        PyErr_SetString(PyExc_TypeError, "project_point takes 8 arguments");
+        return NULL;
+    }
+    point_fn fn = (point_fn)PyLong_AsVoidPtr(a[0]);
+    const void *road = PyLong_AsVoidPtr(a[1]);
+    double x = PyFloat_AsDouble(a[2]), y = PyFloat_AsDouble(a[3]), s = PyFloat_AsDouble(a[4]);
+    long long it = PyLong_AsLongLong(a[5]);
+    double tol = PyFloat_AsDouble(a[6]), step = PyFloat_AsDouble(a[7]), out[4];
+    if (PyErr_Occurred()) return NULL;
+    if (fn(road, x, y, s, it, tol, step, out)) Py_RETURN_NONE;
+    return Py_BuildValue("dddO", out[0], out[1], out[2], out[3] != 0.0 ? Py_True : Py_False);
+}
+
+/* heading_point(fn, road, s): the kernel fn's (pmpc_heading_point) heading, or None */
+static PyObject *heading_point(PyObject *self, PyObject *const *a, Py_ssize_t n) {
+    if (n != 3) {
+        PyErr_SetString(PyExc_TypeError, "heading_point takes 3 arguments");
+        return NULL;
+    }
+    heading_fn fn = (heading_fn)PyLong_AsVoidPtr(a[0]);
+    const void *road = PyLong_AsVoidPtr(a[1]);
+    double s = PyFloat_AsDouble(a[2]), out;
+    if (PyErr_Occurred()) return NULL;
+    if (fn(road, s, &out)) Py_RETURN_NONE;
+    return PyFloat_FromDouble(out);
+}
+
+static PyMethodDef methods[] = {
+    {"project_point", (PyCFunction)(void (*)(void))project_point, METH_FASTCALL, NULL},
+    {"heading_point", (PyCFunction)(void (*)(void))heading_point, METH_FASTCALL, NULL},
+    {NULL, NULL, 0, NULL}};
+
+static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "pmpc_road_calls", NULL, -1, methods};
+
+PyMODINIT_FUNC PyInit_pmpc_road_calls(void) { return PyModule_Create(&module); }
+"""
+
+_CALLS_MODULE: list = []  # [module or None] once tried
+
+
+def _calls():
+    """The extension module that calls the point kernels with Python floats (≈ 0.2 µs
+    instead of ctypes' ≈ 1 µs per call), or None (no compiler or no Python headers)."""
+    if not _CALLS_MODULE:
+        _CALLS_MODULE.append(compiled_extension("pmpc_road_calls", _CALLS))
+    return _CALLS_MODULE[0]
 
 _RESAMPLE = r"""
 #ifdef __clang__
@@ -306,6 +390,8 @@ def _declare_kernels(lib) -> None:
                                        ctypes.c_double, ctypes.c_int64, ctypes.c_double,
                                        ctypes.c_double, _P]
     lib.pmpc_project_point.restype = ctypes.c_int64
+    lib.pmpc_heading_point.argtypes = [_P, ctypes.c_double, _P]
+    lib.pmpc_heading_point.restype = ctypes.c_int64
 
 
 class RoadKernels:
@@ -344,15 +430,32 @@ class RoadKernels:
         self._guess = np.empty(n)
         self._ptrs = tuple(a.ctypes.data for a in (self._tab, self._out[0], self._out[1],
                                                      self._out[2], self._pts, self._guess))
+        # the point kernels called from the extension module with Python floats, if compiled
+        self._calls = _calls()
+        self._point_fns = tuple(ctypes.cast(f, _P).value for f in (lib.pmpc_project_point,
+                                                                    lib.pmpc_heading_point))
+        self._addr = ctypes.addressof(r)
 
     def project_point(self, x: float, y: float, s: float, max_iter: int, tol: float,
                       max_step: float):
         """``Centerline._newton_point``'s ``(s, e_c, e_l, ok)`` in floats, or None where
         its Python would raise."""
+        if self._calls is not None:
+            return self._calls.project_point(self._point_fns[0], self._addr, x, y, s,
+                                             max_iter, tol, max_step)
         pt = self._point
         if self.lib.pmpc_project_point(self._ref, x, y, s, max_iter, tol, max_step, self._pp):
             return None
         return pt[0], pt[1], pt[2], pt[3] != 0.0
+
+    def heading_point(self, s: float) -> float | None:
+        """``Centerline.heading_point``'s heading in floats, or None where its Python
+        would raise."""
+        if self._calls is not None:
+            return self._calls.heading_point(self._point_fns[1], self._addr, s)
+        if self.lib.pmpc_heading_point(self._ref, s, self._pp):
+            return None
+        return self._point[0]
 
     def frame_table(self, s: np.ndarray) -> np.ndarray | None:
         """The frame table (n, 13) at ``s`` (n floats, contiguous), a new array; None on

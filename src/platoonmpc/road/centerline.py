@@ -527,9 +527,17 @@ class Centerline:
         return s, e_c, e_l
 
     def heading_point(self, s: float) -> float:
-        """:meth:`heading` [rad] at one progress ``s`` [m], in floats."""
+        """:meth:`heading` [rad] at one progress ``s`` [m], in floats (in one native call
+        where compiled: the same operations)."""
+        s = float(s)
+        if _FRAME_FNS:
+            kern = self._kernels(next(iter(_FRAME_FNS)))
+            if kern is not None:
+                head = kern.heading_point(s)
+                if head is not None:  # None: an index Python's path rejects (it raises)
+                    return head
         fit = self._fit
-        red, lap = fit.reduce_point(float(s))
+        red, lap = fit.reduce_point(s)
         head = fit.eval_point_row(red, _HEADING_ROW)
         return head if lap is None else head + lap * fit.turn
 
