@@ -73,3 +73,22 @@ def test_steps_with_the_glue_are_those_without(v):
         state = ra.x_pred[1, :6]
         if k == 4:
             a.xbar = np.asfortranarray(a.xbar)
+
+
+def test_update_is_numpys_step_in_physical_units():
+    """The SQP step (x · T_ξ added to the plan, two roundings): bit for bit, also with NaN,
+    infinities and signed zeros, and a Fortran-ordered plan; other shapes take NumPy."""
+    rng = np.random.default_rng(9)
+    a, b = MpccController(PAPER_CAR, CFG), without_glue(MpccController(PAPER_CAR, CFG))
+    for trial in range(200):
+        xbar, ubar = rng.normal(size=(N + 1, 7)) * 30, rng.normal(size=(N, 3))
+        x = rng.normal(size=(N + 1, 10)) * rng.choice([1e-8, 1.0, 1e8])
+        x[rng.integers(N + 1), rng.integers(10)] = [np.nan, np.inf, -0.0, 0.0][trial % 4]
+        if trial % 5 == 0:
+            xbar = np.asfortranarray(xbar)
+        got, want = a._update(xbar, ubar, x), b._update(xbar, ubar, x)
+        for g, w in zip(got, want):
+            assert np.array_equal(g, w, equal_nan=True)
+            assert np.array_equal(np.signbit(g), np.signbit(w))
+    got = a._update(np.zeros((N + 1, 7)), np.zeros((N, 3)), np.ones((N + 1, 10), dtype=np.float32))
+    assert np.array_equal(got[0], np.tile(a.problem.T_xi[:7], (N + 1, 1)))

@@ -24,6 +24,7 @@ import numpy as np
 
 from ..codegen import compiled_c_once, compiled_extension
 from . import stage as st
+from .model import NU, NX
 
 SOURCE = r"""
 #ifdef __clang__
@@ -71,6 +72,11 @@ int64_t pmpc_reach(const reach_t *q, double d_applied) {
 """
 
 _GLUE = r"""
+#ifdef __clang__
+#pragma clang fp contract(off)
+#else
+#pragma GCC optimize("fp-contract=off")
+#endif
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
 #include <string.h>
@@ -170,7 +176,44 @@ static PyObject *shift(PyObject *self, PyObject *const *args, Py_ssize_t nargs) 
     Py_RETURN_NONE;
 }
 
+/* update(xbar, ubar, x, T, xbar_out, ubar_out): the SQP step in physical units,
+   d = x * T (x (N+1, nx + nu) scaled, T its scaling), xbar_out = xbar + d[:, :nx],
+   ubar_out = ubar + d[1:, nx:] (NumPy's two roundings: no fused multiply-add) */
+static PyObject *update(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    Py_buffer v[6];
+    int got = 0;
+    if (nargs != 6) {
+        PyErr_SetString(PyExc_TypeError, "update takes 6 arrays");
+        return NULL;
+    }
+    if (view(args[1], &v[1], -1, 3, 0) < 0) return NULL;
+    got = 1;
+    Py_ssize_t N = v[1].shape[0];
+    const Py_ssize_t n0[6] = {N + 1, N, N + 1, 10, N + 1, N}, n1[6] = {7, 3, 10, -1, 7, 3};
+    for (int i = 0; i < 6 && got < 6; ++i) {
+        if (i == 1) continue;
+        if (view(args[i], &v[i], n0[i], n1[i], i >= 4) < 0) break;
+        ++got;
+    }
+    if (got == 6) {
+        for (Py_ssize_t t = 0; t <= N; ++t) {
+            for (int j = 0; j < 7; ++j)
+                AT2(v[4], t, j) = AT2(v[0], t, j) + AT2(v[2], t, j) * AT1(v[3], j);
+            if (t > 0)
+                for (int j = 0; j < 3; ++j)
+                    AT2(v[5], t - 1, j) = AT2(v[1], t - 1, j) + AT2(v[2], t, 7 + j) * AT1(v[3], 7 + j);
+        }
+        for (int i = 0; i < 6; ++i) PyBuffer_Release(&v[i]);
+        Py_RETURN_NONE;
+    }
+    PyBuffer_Release(&v[1]);
+    for (int i = 0, k = 1; i < 6 && k < got; ++i)
+        if (i != 1) { PyBuffer_Release(&v[i]); ++k; }
+    return NULL;
+}
+
 static PyMethodDef methods[] = {
+    {"update", (PyCFunction)(void (*)(void))update, METH_FASTCALL, "the SQP step"},
     {"fill", (PyCFunction)(void (*)(void))fill, METH_FASTCALL, "MpccProblem.fill's assignments"},
     {"shift", (PyCFunction)(void (*)(void))shift, METH_FASTCALL, "the plan's shift"},
     {NULL, NULL, 0, NULL}};
@@ -180,16 +223,17 @@ static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "pmpc_glue", NULL, -1
 PyMODINIT_FUNC PyInit_pmpc_glue(void) { return PyModule_Create(&module); }
 """
 
-# the stage-parameter layout fill writes (mpc/stage.py)
-assert (st.P_XI, st.P_W, st.P_XN, st.P_FRAME, st.P_SREF, st.P_MARGIN, st.P_SMAX, st.NP) == (
-    slice(0, 10), slice(10, 13), slice(13, 20), slice(20, 29), 29, 30, 31, 58)
+# the state and input sizes and the stage-parameter layout the glue kernels know
+assert (NX, NU, st.P_XI, st.P_W, st.P_XN, st.P_FRAME, st.P_SREF, st.P_MARGIN, st.P_SMAX,
+        st.NP) == (7, 3, slice(0, 10), slice(10, 13), slice(13, 20), slice(20, 29), 29, 30,
+                   31, 58)
 
 _GLUE_MODULE: list = []  # [module or None] once tried
 
 
 def glue():
-    """The controller's glue kernels (a compiled extension module: ``fill``, ``shift``), or
-    None where code generation or Python's headers are unavailable."""
+    """The controller's glue kernels (a compiled extension module: ``fill``, ``shift``,
+    ``update``), or None where code generation or Python's headers are unavailable."""
     if not _GLUE_MODULE:
         _GLUE_MODULE.append(compiled_extension("pmpc_glue", _GLUE))
     return _GLUE_MODULE[0]

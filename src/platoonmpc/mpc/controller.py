@@ -92,6 +92,18 @@ class MpccController(RecedingHorizonController):
             lib, self._ramp, params.D_min, float(self.problem.T_du[0]),
             self.problem.P_rows[:-1, 10])
 
+    def _update(self, xbar: np.ndarray, ubar: np.ndarray, x: np.ndarray):
+        """The plan moved by the QP's scaled step ``x`` (N+1, 10), as new arrays."""
+        if self._glue is not None:  # the lines below in one native call (same roundings)
+            xn, un = np.empty_like(xbar), np.empty_like(ubar)
+            try:
+                self._glue.update(xbar, ubar, x, self.problem.T_xi, xn, un)
+                return xn, un
+            except (TypeError, ValueError, BufferError):
+                pass
+        dxi = x * self.problem.T_xi  # the state step in physical units (unscale)
+        return xbar + dxi[:, :NX], ubar + dxi[1:, NX:]  # (xbar is all NX states)
+
     def _braking_steps(self) -> np.ndarray:
         """Scaled steps ω_D (N,) of D for the hardest braking from the plan: D ramped from
         the applied D down to D_min at the rate bound (δ and v_θ as planned: ω = 0).
@@ -220,9 +232,7 @@ class MpccController(RecedingHorizonController):
             if orig is not None:  # the plan's violation of the bound as given, reported
                 relaxed, slack = 1, sol.slack.copy()
                 slack[:, -1] = np.maximum(self._rear_values(qp, None, sol.u) - orig, 0.0)
-            dxi = sol.x * self.problem.T_xi  # the state step in physical units (unscale)
-            xbar = xbar + dxi[:, :NX]  # (xbar is all NX states)
-            ubar = ubar + dxi[1:, NX:]
+            xbar, ubar = self._update(xbar, ubar, sol.x)
         self.last_qp, self.last_solution = qp, sol
         self.counters["rear_within_reach"] += relaxed
         u = None

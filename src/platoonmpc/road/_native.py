@@ -245,6 +245,7 @@ _CALLS = r"""
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
 #include <stdint.h>
+#include <string.h>
 
 typedef int64_t (*point_fn)(const void *, double, double, double, int64_t, double, double,
                             double *);
@@ -281,7 +282,43 @@ static PyObject *heading_point(PyObject *self, PyObject *const *a, Py_ssize_t n)
     return PyFloat_FromDouble(out);
 }
 
+typedef int64_t (*table_fn)(const void *, const double *, double *);
+
+/* frame_table(fn, road, s, work, out): s (n floats, any stride) copied into work (n
+   contiguous floats at that address), then the kernel fn (pmpc_frame_table) into out
+   (n x 13, contiguous); whether it succeeded */
+static PyObject *frame_table(PyObject *self, PyObject *const *a, Py_ssize_t n) {
+    if (n != 5) {
+        PyErr_SetString(PyExc_TypeError, "frame_table takes 5 arguments");
+        return NULL;
+    }
+    table_fn fn = (table_fn)PyLong_AsVoidPtr(a[0]);
+    const void *road = PyLong_AsVoidPtr(a[1]);
+    double *work = (double *)PyLong_AsVoidPtr(a[3]);
+    if (PyErr_Occurred()) return NULL;
+    Py_buffer s, out;
+    if (PyObject_GetBuffer(a[2], &s, PyBUF_STRIDES | PyBUF_FORMAT) < 0) return NULL;
+    if (PyObject_GetBuffer(a[4], &out, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | PyBUF_WRITABLE) < 0) {
+        PyBuffer_Release(&s);
+        return NULL;
+    }
+    PyObject *ok = NULL;
+    if (s.ndim != 1 || s.itemsize != 8 || strcmp(s.format, "d") != 0 || out.itemsize != 8
+            || strcmp(out.format, "d") != 0 || out.len != s.shape[0] * 13 * 8) {
+        PyErr_SetString(PyExc_ValueError, "frame_table: float64 s (n,) and out (n, 13)");
+    } else {
+        for (Py_ssize_t i = 0; i < s.shape[0]; ++i)
+            work[i] = *(double *)((char *)s.buf + i * s.strides[0]);
+        ok = fn(road, work, (double *)out.buf) ? Py_False : Py_True;
+        Py_INCREF(ok);
+    }
+    PyBuffer_Release(&s);
+    PyBuffer_Release(&out);
+    return ok;
+}
+
 static PyMethodDef methods[] = {
+    {"frame_table", (PyCFunction)(void (*)(void))frame_table, METH_FASTCALL, NULL},
     {"project_point", (PyCFunction)(void (*)(void))project_point, METH_FASTCALL, NULL},
     {"heading_point", (PyCFunction)(void (*)(void))heading_point, METH_FASTCALL, NULL},
     {NULL, NULL, 0, NULL}};
@@ -295,8 +332,9 @@ _CALLS_MODULE: list = []  # [module or None] once tried
 
 
 def _calls():
-    """The extension module that calls the point kernels with Python floats (≈ 0.2 µs
-    instead of ctypes' ≈ 1 µs per call), or None (no compiler or no Python headers)."""
+    """The extension module that calls the point kernels with Python floats and the frame
+    kernel with NumPy arrays (≈ 0.2 µs instead of ctypes' ≈ 1 µs per call), or None (no
+    compiler or no Python headers)."""
     if not _CALLS_MODULE:
         _CALLS_MODULE.append(compiled_extension("pmpc_road_calls", _CALLS))
     return _CALLS_MODULE[0]
@@ -432,8 +470,8 @@ class RoadKernels:
                                                      self._out[2], self._pts, self._guess))
         # the point kernels called from the extension module with Python floats, if compiled
         self._calls = _calls()
-        self._point_fns = tuple(ctypes.cast(f, _P).value for f in (lib.pmpc_project_point,
-                                                                    lib.pmpc_heading_point))
+        self._point_fns = tuple(ctypes.cast(f, _P).value for f in (
+            lib.pmpc_project_point, lib.pmpc_heading_point, lib.pmpc_frame_table))
         self._addr = ctypes.addressof(r)
 
     def project_point(self, x: float, y: float, s: float, max_iter: int, tol: float,
@@ -458,8 +496,11 @@ class RoadKernels:
         return self._point[0]
 
     def frame_table(self, s: np.ndarray) -> np.ndarray | None:
-        """The frame table (n, 13) at ``s`` (n floats, contiguous), a new array; None on
-        a NaN."""
+        """The frame table (n, 13) at ``s`` (n floats), a new array; None on a NaN."""
+        if self._calls is not None and s.dtype == np.float64:
+            out = np.empty((self.n, 13))
+            ok = self._calls.frame_table(self._point_fns[2], self._addr, s, self._ptrs[5], out)
+            return out if ok else None
         self._guess[:] = s
         if self.lib.pmpc_frame_table(self._ref, self._ptrs[5], self._ptrs[0]):
             return None
