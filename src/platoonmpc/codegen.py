@@ -10,7 +10,8 @@ second run starts instantly; the first build of a process is announced once on t
 ``platoonmpc.codegen`` logger (the CLI prints it). Where no C compiler is found (or
 compiling fails, or ``PLATOONMPC_NO_CODEGEN=1``), the original — slower, interpreted —
 function is returned and a single warning says so once per process. :func:`compiled_c`
-does the same for a hand-written C source (loaded with ctypes; None as the fallback).
+does the same for a hand-written C source (loaded with ctypes; None as the fallback), and
+:func:`compiled_extension` for the source of a CPython extension module (imported).
 """
 
 from __future__ import annotations

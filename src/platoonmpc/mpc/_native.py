@@ -1,19 +1,30 @@
-"""Native kernel of the controller's reach check: the rear-end rows at the hardest braking.
+"""Native kernels of the controller's per-step glue: the reach check, the stage parameters,
+the plan's shift and the SQP step.
 
-Before each condensed QP, :meth:`~platoonmpc.mpc.controller.MpccController._within_reach`
-evaluates the rear-end rows at the hardest braking from the plan (module notes of
-:mod:`~platoonmpc.mpc.controller`): the scaled steps ``ω_D`` of D ramped down at the rate
-bound, the rows' values ``A_rear[:, ::nu] ω_D`` and their comparison with the bounds. In
-NumPy that is nine calls on arrays of N + 1 entries, whose per-call cost (≈ 1 µs each in
-the closed loop), not arithmetic, dominated; here it is one C call, compiled at first use
-by :func:`platoonmpc.codegen.compiled_c_once` (cached; no compiler: :func:`load` returns
-None and the controller keeps its NumPy path, which is the reference).
+Around its two compiled calls (stage map, condensing) and the QP back-end a controller step
+ran some forty NumPy calls on arrays of N + 1 rows, whose per-call cost (≈ 1 µs each in the
+closed loop), not arithmetic, dominated. Here they are a few C calls, compiled at first
+use (cached; where they cannot be built the callers keep their NumPy paths, which are the
+reference the tests compare with bit for bit: tests/mpc/test_reach_native.py,
+tests/mpc/test_glue_native.py):
 
-**The same numbers.** The operations of the NumPy path in the same order, with
+* the reach check (:meth:`~platoonmpc.mpc.controller.MpccController._within_reach`): the
+  scaled steps ``ω_D`` of the hardest braking, the rear-end rows' values
+  ``A_rear[:, ::nu] ω_D`` and their comparison with the bounds; a ctypes library
+  (:func:`load`, :class:`Reach`) bound once to the QP's arrays;
+* :func:`glue`, an extension module (:func:`platoonmpc.codegen.compiled_extension`: it takes
+  the arrays that are new at every step through the buffer protocol, ≈ 0.05 µs each where
+  ctypes needs ≈ 1 µs) with ``fill`` (:meth:`~platoonmpc.mpc.problem.MpccProblem.fill`'s
+  assignments), ``shift`` (the plan one stage on and the shift model's inputs,
+  :meth:`~platoonmpc.mpc.horizon.RecedingHorizonController._shift`) and ``update`` (the SQP
+  step unscaled and added to the plan). Arguments it does not take (other shapes or types,
+  a list) raise, and the caller then runs its NumPy path.
+
+**The same numbers.** Copies, and the arithmetic of the NumPy paths in the same order with
 floating-point contraction off (no fused multiply-adds, which NumPy does not use either):
-``np.maximum`` with its NaN rule, and the product of the strided rows (not contiguous, so
-NumPy's matmul sums them itself, from 0 in order of the columns, without BLAS). The tests
-compare both paths bit for bit (tests/mpc/test_reach_native.py).
+``np.maximum`` with its NaN rule, the product of the strided rows (not contiguous, so
+NumPy's matmul sums them itself, from 0 in order of the columns, without BLAS), the step
+``x̄ + x T`` rounded twice.
 """
 
 from __future__ import annotations

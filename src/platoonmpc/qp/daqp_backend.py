@@ -44,7 +44,11 @@ between calls, QP numerical part 0.09 → 0.04 ms in the loop). The native guess
 soft rows beyond their bounds (slack, ``|λ| > ρ1``) and corrects a wrong guess a few times
 (rows of negative multiplier leave, violated rows join, soft rows change state; every
 result KKT-checked as above): following a car 394 of 395 steps, and 590 of 595 behind a
-car that varies its speed (53 steps with slack), need no DAQP call. Without a C compiler
+car that varies its speed (53 steps with slack), need no DAQP call. A step with no active
+row to guess (nothing active at the last solve, or no warm start) is one native call
+(``pmpc_factor_free``: factor, unconstrained minimiser, its row check and, if it holds, its
+states and slacks; :meth:`DaqpSolver._factor_free`), the back-end's whole numerical part in
+a platoon cruising (5-car ``plf-speed-change``: every QP). Without a C compiler
 the computations run in NumPy/LAPACK, the guess there without slack and corrections.
 
 ``setup`` on the first call, ``update`` of ``f``, the rows, bounds and sense afterwards (a

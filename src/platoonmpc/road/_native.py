@@ -26,6 +26,14 @@ the frame 16.5 → 8.7 µs, ``project_near`` 29 → 6 µs, ``project_point`` 4.5
 Anything the other path would treat specially (a NaN, a point that does not converge, a
 division by zero) makes a kernel return nonzero, and the caller then runs its own path,
 which decides. The tests compare both paths bit for bit (tests/road/test_road_native.py).
+
+**Calls.** The one-point kernels (``project_point``, ``heading_point``: three and two calls
+per car and step in a platoon, by the car, its controller and the world) and the frame
+table are called from a small extension module (:func:`_calls`, built with
+:func:`~platoonmpc.codegen.compiled_extension`) through the kernels' addresses: the same
+machine code, without ctypes' argument conversion (measured hot: ``project_point``
+2.4 → 1.1 µs, ``heading_point`` 1.5 → 0.65 µs, its Python floats before). Without Python's
+headers the kernels are called through ctypes as before.
 """
 
 from __future__ import annotations
