@@ -245,3 +245,51 @@ def test_a_step_without_active_rows_solves_in_one_native_call(qps_and_refs, monk
             assert calls == [] and sol.info["guesses"] == 1
             free_steps += 1
     assert free_steps
+
+
+_UNBLOCKED = r"""
+#include <math.h>
+#include <stdint.h>
+/* the right-looking Cholesky one column at a time (pmpc_factor before its blocks) */
+int64_t unblocked(int64_t n, double *C) {
+    for (int64_t j = 0; j < n; ++j) {
+        double *cj = C + j * n, d = cj[j];
+        if (!(d > 0.0)) return j + 1;
+        d = sqrt(d);
+        cj[j] = d;
+        for (int64_t i = j + 1; i < n; ++i) cj[i] /= d;
+        for (int64_t k = j + 1; k < n; ++k) {
+            double *ck = C + k * n, a = cj[k];
+            for (int64_t i = k; i < n; ++i) ck[i] -= cj[i] * a;
+        }
+    }
+    return 0;
+}
+"""
+
+
+def test_blocked_factor_is_the_unblocked_one_bit_for_bit():
+    """pmpc_factor's blocks of 4 columns give every entry the updates of the one-column
+    order (same compiler and flags): the same factor, bit for bit, for sizes around the
+    blocks, and the same failing pivot of an indefinite matrix."""
+    ref = codegen.compiled_c("pmpc_test_unblocked_cholesky", _UNBLOCKED)
+    ref.unblocked.argtypes, ref.unblocked.restype = [ctypes.c_int64, ctypes.c_void_p], ctypes.c_int64
+    lib = _native.load()
+    rng = np.random.default_rng(12)
+    for trial in range(600):
+        n = [60, 1, 2, 3, 4, 5, 7, 8, 9, 61, 63, 64][trial % 12]
+        M = rng.normal(size=(n, n + 2))
+        H = M @ M.T + rng.choice([1e-9, 1.0, 1e3]) * np.eye(n)
+        if trial % 10 == 9:
+            H[rng.integers(n), :] *= -1.0
+            H = 0.5 * (H + H.T)
+        got, f, fz = np.zeros((n, n), order="F"), rng.normal(size=n), np.zeros(n)
+        zeros = np.zeros(2 * n)
+        q = _native._Qp()
+        q.n, q.m = n, 0
+        for name, arr in (("H", H), ("C", got), ("f", f), ("fz", fz), ("b", zeros),
+                          ("tol", zeros), ("bt", np.zeros(2 * n))):
+            setattr(q, name, arr.ctypes.data)
+        want = np.asfortranarray(H.copy())
+        assert lib.pmpc_factor(ctypes.byref(q)) == ref.unblocked(n, want.ctypes.data)
+        assert np.array_equal(np.tril(got), np.tril(want)) or not np.all(np.linalg.eigvalsh(H) > 0)

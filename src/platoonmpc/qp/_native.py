@@ -124,15 +124,44 @@ __attribute__((noinline)) int64_t pmpc_factor(pmpc_qp *q) {
     for (int64_t i = 0; i < r; ++i) q->bt[i] = q->b[i] + q->tol[i];
     /* the upper triangle of row-major H is the lower one of column-major C (H = H^T) */
     memcpy(C, q->H, n * n * sizeof(double));
-    for (int64_t j = 0; j < n; ++j) {
-        double *cj = C + j * n, d = cj[j];
-        if (!(d > 0.0)) return j + 1;
-        d = sqrt(d);
-        cj[j] = d;
-        for (int64_t i = j + 1; i < n; ++i) cj[i] /= d;
-        for (int64_t k = j + 1; k < n; ++k) {
-            double *ck = C + k * n, a = cj[k];
-            for (int64_t i = k; i < n; ++i) ck[i] -= cj[i] * a;
+    /* in blocks of 4 columns: a block's columns first (each with the updates of the block's
+       earlier ones), then each later column with the block's 4 updates in one pass; every
+       entry gets the updates of the unblocked right-looking order (column j = 0, 1, ...
+       in turn, each a rounded multiply-subtract), in a quarter of the passes */
+    for (int64_t j0 = 0; j0 < n; j0 += 4) {
+        int64_t j1 = j0 + 4 < n ? j0 + 4 : n;
+        for (int64_t j = j0; j < j1; ++j) {
+            double *cj = C + j * n, d = cj[j];
+            if (!(d > 0.0)) return j + 1;
+            d = sqrt(d);
+            cj[j] = d;
+            for (int64_t i = j + 1; i < n; ++i) cj[i] /= d;
+            for (int64_t k = j + 1; k < j1; ++k) {
+                double *ck = C + k * n, a = cj[k];
+                for (int64_t i = k; i < n; ++i) ck[i] -= cj[i] * a;
+            }
+        }
+        if (j1 - j0 == 4) {
+            const double *c0 = C + j0 * n, *c1 = c0 + n, *c2 = c1 + n, *c3 = c2 + n;
+            for (int64_t k = j1; k < n; ++k) {
+                double *ck = C + k * n, a0 = c0[k], a1 = c1[k], a2 = c2[k], a3 = c3[k];
+                for (int64_t i = k; i < n; ++i) {
+                    double v = ck[i];
+                    v -= c0[i] * a0;
+                    v -= c1[i] * a1;
+                    v -= c2[i] * a2;
+                    v -= c3[i] * a3;
+                    ck[i] = v;
+                }
+            }
+        } else {
+            for (int64_t j = j0; j < j1; ++j) {
+                const double *cj = C + j * n;
+                for (int64_t k = j1; k < n; ++k) {
+                    double *ck = C + k * n, a = cj[k];
+                    for (int64_t i = k; i < n; ++i) ck[i] -= cj[i] * a;
+                }
+            }
         }
     }
     memcpy(q->fz, q->f, n * sizeof(double));
