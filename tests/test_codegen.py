@@ -122,7 +122,12 @@ def test_compiled_extension_is_built_cached_and_imported(tmp_path, monkeypatch):
 def test_compiled_extension_is_none_without_headers_or_codegen(tmp_path, monkeypatch):
     monkeypatch.setenv("PLATOONMPC_CACHE", str(tmp_path))
     monkeypatch.setattr(codegen.sysconfig, "get_paths", lambda: {"include": str(tmp_path)})
-    assert codegen.compiled_extension("cg_test_ext", _EXT) is None
+    monkeypatch.setattr(codegen, "_NO_HEADERS_SAID", False)
+    with pytest.warns(RuntimeWarning, match=r"no Python headers .* NumPy paths"):
+        assert codegen.compiled_extension("cg_test_ext", _EXT) is None
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # said once
+        assert codegen.compiled_extension("cg_test_ext", _EXT) is None
     monkeypatch.setenv("PLATOONMPC_NO_CODEGEN", "1")
     monkeypatch.setattr(codegen, "_WARNED", True)  # (its one warning is tested above)
     assert codegen.compiled_extension("cg_test_ext", _EXT) is None

@@ -120,12 +120,16 @@ def compiled_c(name: str, source: str) -> ctypes.CDLL | None:
     return None if lib is None else ctypes.CDLL(str(lib))
 
 
+_NO_HEADERS_SAID = False
+
+
 def compiled_extension(name: str, source: str):
     """Hand-written C ``source`` of a CPython extension module ``name`` (defining
     ``PyInit_<name>``), compiled like :func:`compiled_c` against this interpreter's headers
     (the cache key holds their path, so a library is never loaded into another Python)
     and imported; None where :func:`compiled_c` would return None, or without the headers
-    (no warning: the caller keeps its NumPy path, which is the reference).
+    (said once, as a missing compiler is: the caller keeps its NumPy path, the reference,
+    which is slower).
 
     For kernels called with NumPy arrays that are new at every call: the buffer protocol
     gives their memory at ≈ 0.05 µs per array, where ctypes needs ≈ 1 µs (``.ctypes``).
@@ -135,6 +139,12 @@ def compiled_extension(name: str, source: str):
         return None
     include = sysconfig.get_paths().get("include")
     if not include or not Path(include, "Python.h").exists():
+        global _NO_HEADERS_SAID
+        if not _NO_HEADERS_SAID:
+            _NO_HEADERS_SAID = True
+            warnings.warn(f"platoonmpc: no Python headers (Python.h) under {include!r}; the "
+                          "controller's glue kernels run on their NumPy paths (the same "
+                          "numbers, slower)", RuntimeWarning, stacklevel=2)
         return None
     lib = _library(name, source.encode(), (f"-I{include}",))
     if lib is None:
