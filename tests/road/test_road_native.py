@@ -16,9 +16,12 @@ CLOSED = Centerline(np.c_[300 * np.cos(_ANG), 200 * np.sin(_ANG)], closed=True,
 
 
 def numpy_path(c, name, *args):
-    """``c.name(*args)`` with the kernels switched off."""
+    """``c.name(*args)`` with the kernels switched off (project_near: a fifth argument is
+    its ``frame``)."""
     c._kernels = lambda n: None
     try:
+        if name == "project_near" and len(args) == 3:
+            return c.project_near(*args[:2], frame=args[2])
         return getattr(c, name)(*args)
     finally:
         del c._kernels
@@ -116,3 +119,70 @@ def test_heading_point_equals_the_float_path(road):
     assert road._kernels(N).heading_point(float("nan")) is None
     with pytest.raises(ValueError):
         road.heading_point(float("nan"))
+
+
+@pytest.mark.parametrize("road", [OPEN, CLOSED], ids=["open", "closed"])
+def test_project_near_without_frame_and_with_strided_arrays(road):
+    """``frame=False``: the same projection, no frame (kernels and NumPy path); plan points
+    or guesses that are not contiguous float64 go the copying way, with the same numbers."""
+    rng = np.random.default_rng(9)
+    for trial in range(100):
+        s0 = rng.uniform(0, road.length - 60) + np.arange(N) * rng.uniform(0, 2.5)
+        fr = numpy_path(road, "frame", s0)
+        pts = fr.xy + fr.normal * rng.normal(0, 1.5, (N, 1))
+        guess = s0 + rng.normal(0, (0.001, 0.05, 1.0, 8.0, 30.0)[trial % 5], N)
+        f_a, g_a = road.project_near(pts, guess)
+        f_b, g_b = road.project_near(pts, guess, frame=False)
+        f_c, g_c = numpy_path(road, "project_near", pts, guess)
+        f_d, g_d = road.project_near(np.asfortranarray(pts), np.repeat(guess, 2)[::2])
+        assert g_b is None and same(f_a, f_b) and same(f_a, f_c) and same(f_a, f_d)
+        assert same(g_a, g_c) and same(g_a, g_d)
+        f_e, g_e = numpy_path(road, "project_near", pts, guess, False)
+        assert g_e is None and same(f_a, f_e)
+
+
+def test_resample_strided_and_ctypes_paths_agree():
+    """The extension's call on the arrays in place, the ctypes call on copies (strided
+    inputs, or no extension module): the same bits."""
+    rng = np.random.default_rng(5)
+    nodes = np.arange(N, dtype=float)
+    for trial in range(200):
+        u = rng.uniform(-1.0, N + 4.0, N)
+        beyond = np.maximum(u - (N - 1), 0.0) * 0.1
+        tail = (0.5 * beyond) ** 2
+        s = np.cumsum(rng.uniform(0, 3, N))
+        var, e_c = rng.uniform(0, 4, N) * (trial % 2), rng.normal(0, 1, N)
+        if trial % 9 == 0:
+            var[rng.integers(N)] = np.inf
+        got = _native.resample(u, beyond, tail, nodes, s, var, e_c, 0.1)
+        strided = np.repeat(e_c, 2)[::2]
+        assert not strided.flags.c_contiguous
+        assert same(got, _native.resample(u, beyond, tail, nodes, s, var, strided, 0.1))
+        saved = list(_native._RESAMPLE_CALL)
+        _native._RESAMPLE_CALL[:] = []
+        try:
+            assert same(got, _native.resample(u, beyond, tail, nodes, s, var, e_c, 0.1))
+        finally:
+            _native._RESAMPLE_CALL[:] = saved
+
+
+@pytest.mark.parametrize("road", [OPEN, CLOSED], ids=["open", "closed"])
+def test_project_point_heading_is_project_point_then_heading_point(road):
+    """One call (open path) or two (closed, or no kernels): the same four floats, bit for
+    bit, as project_point and heading_point at its s on the float path."""
+    rng = np.random.default_rng(7)
+    L = road.length
+    for trial in range(2000):
+        s0 = rng.uniform(-20, L + 20)
+        fr = numpy_path(road, "frame", np.array([s0]))
+        x, y = fr.xy[0] + fr.normal[0] * rng.normal(0, 3.0)
+        guess = s0 + rng.normal(0, (0.0, 0.01, 1.0, 15.0, 200.0)[trial % 5])
+        got = road.project_point_heading(x, y, guess)
+        s, e_c, e_l = numpy_path(road, "project_point", x, y, guess)
+        want = (s, e_c, e_l, numpy_path(road, "heading_point", s))
+        assert np.array_equal(np.array(got), np.array(want))
+        assert np.array_equal(np.signbit(got), np.signbit(want))
+        assert np.array_equal(np.array(numpy_path(road, "project_point_heading", x, y, guess)),
+                              np.array(want))
+    with pytest.raises(ValueError):
+        road.project_point_heading(float("nan"), 0.0, 10.0)

@@ -357,14 +357,15 @@ class RecedingHorizonController:
 
     def _inject(self, state6: np.ndarray, reference) -> tuple[float, float, float]:
         """Measured state at node 0, its progress projected with the plan's as guess."""
-        s0, e_c, e_l = reference.project_point(state6[0], state6[1], self.xbar[0, 6])
+        s0, e_c, e_l, phi = reference.project_point_heading(state6[0], state6[1],
+                                                            self.xbar[0, 6])
         if reference.closed:  # projection wraps into [0, L); the plan's progress does not
             L, guess = reference.length, float(self.xbar[0, 6])
             s0 = guess + (s0 - guess + L / 2) % L - L / 2
+            phi = reference.heading_point(s0)
         x0 = self.xbar[0]
         psi_plan = float(x0[2])
         x0[:6], x0[6] = state6, s0
-        phi = reference.heading_point(s0)
         psi = float(state6[2])
         x0[2] = psi = psi + _TWO_PI * round((phi - psi) / _TWO_PI)  # ψ on Φ's branch
         turns = round((psi - psi_plan) / _TWO_PI)

@@ -382,8 +382,9 @@ class Car:
         """
         guess = float(self.controller.xbar[0, 6]) if self.controller.xbar is not None \
             else self._s_own
-        s, e_c, _ = self.reference.project_point(float(x[0]), float(x[1]), guess)
-        return s, path_speed(x, self.reference.heading_point(s), 0.0, e_c)
+        s, e_c, _, heading = self.reference.project_point_heading(float(x[0]), float(x[1]),
+                                                                  guess)
+        return s, path_speed(x, heading, 0.0, e_c)
 
     def _reconstruct(self, t: float, fresh: dict, track_fresh: bool
                      ) -> dict[int, NeighbourPrediction]:

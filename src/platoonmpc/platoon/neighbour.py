@@ -145,20 +145,23 @@ def reconstruct(msg: V2VMessage, reference: Centerline, t_now: float, Ts: float,
             raise ValueError(f"s_guess must have shape ({m},) (one per message node), "
                              f"got {s_guess.shape}")
 
+    # eq. (13) of zero covariances is 0 whatever the path (its denominator is >= c): the
+    # frame at the plan is needed only with covariances
+    has_cov = msg.cov is not zero_covariances(m) and bool(msg.cov.any())
     if s_guess is None:
         fr = reference.project(msg.xy)
         frame = None
     else:  # warm: Newton on the compiled frame, which it returns (no second evaluation)
-        fr, frame = reference.project_near(msg.xy, s_guess)
+        fr, frame = reference.project_near(msg.xy, s_guess, frame=has_cov)
     s = fr.s
     if reference.closed:
         s = _unwrap(s, reference.length,
                     None if s_guess is None else float(s_guess[0]))
-    if frame is None:
-        frame = reference.frame(s)
-    if msg.cov is not zero_covariances(m) and msg.cov.any():
+    if has_cov:
+        if frame is None:
+            frame = reference.frame(s)
         var = progress_std(msg.cov, frame.tangent, frame.kappa, fr.e_c, min_denominator) ** 2
-    else:  # eq. (13) of zero covariances is 0 whatever the path (its denominator is >= c)
+    else:
         var = np.zeros(m)
 
     u, beyond, tail_var = _resampling(age, int(n_nodes), float(Ts), msg.dt, m,

@@ -290,6 +290,29 @@ static PyObject *heading_point(PyObject *self, PyObject *const *a, Py_ssize_t n)
     return PyFloat_FromDouble(out);
 }
 
+/* project_point_heading(fn, heading_fn, road, x, y, s, max_iter, tol, max_step):
+   (s, e_c, e_l, ok, heading) of the kernels fn (pmpc_project_point) and heading_fn
+   (pmpc_heading_point, at that s; None where it returns nonzero), or None where fn does */
+static PyObject *project_point_heading(PyObject *self, PyObject *const *a, Py_ssize_t n) {
+    if (n != 9) {
+        PyErr_SetString(PyExc_TypeError, "project_point_heading takes 9 arguments");
+        return NULL;
+    }
+    point_fn fn = (point_fn)PyLong_AsVoidPtr(a[0]);
+    heading_fn head_fn = (heading_fn)PyLong_AsVoidPtr(a[1]);
+    const void *road = PyLong_AsVoidPtr(a[2]);
+    double x = PyFloat_AsDouble(a[3]), y = PyFloat_AsDouble(a[4]), s = PyFloat_AsDouble(a[5]);
+    long long it = PyLong_AsLongLong(a[6]);
+    double tol = PyFloat_AsDouble(a[7]), step = PyFloat_AsDouble(a[8]), out[4], head;
+    if (PyErr_Occurred()) return NULL;
+    if (fn(road, x, y, s, it, tol, step, out)) Py_RETURN_NONE;
+    if (head_fn(road, out[0], &head))
+        return Py_BuildValue("dddOO", out[0], out[1], out[2],
+                             out[3] != 0.0 ? Py_True : Py_False, Py_None);
+    return Py_BuildValue("dddOd", out[0], out[1], out[2], out[3] != 0.0 ? Py_True : Py_False,
+                         head);
+}
+
 typedef int64_t (*table_fn)(const void *, const double *, double *);
 
 /* frame_table(fn, road, s, work, out): s (n floats, any stride) copied into work (n
@@ -325,10 +348,114 @@ static PyObject *frame_table(PyObject *self, PyObject *const *a, Py_ssize_t n) {
     return ok;
 }
 
+/* a float64 buffer of `count` entries, C-contiguous (writable if `out`); 0 or -1 with an
+   exception set */
+static int get_doubles(PyObject *obj, Py_buffer *b, Py_ssize_t count, int out,
+                       const char *what) {
+    int flags = PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (out ? PyBUF_WRITABLE : 0);
+    if (PyObject_GetBuffer(obj, b, flags) < 0) return -1;
+    if (b->itemsize != 8 || strcmp(b->format, "d") != 0 || b->len != count * 8) {
+        PyBuffer_Release(b);
+        PyErr_Format(PyExc_ValueError, "%s: expected %zd contiguous float64", what, count);
+        return -1;
+    }
+    return 0;
+}
+
+typedef int64_t (*near_fn)(const void *, const double *, const double *, int64_t, double,
+                           double, double *, double *, double *, double *);
+
+/* project_near(fn, road, n, pts, s_guess, max_iter, tol, max_step, out, tab): the kernel
+   fn (pmpc_project_near) on the road struct (of n points) from pts (n x 2) and s_guess (n)
+   into out (3 x n: s, e_c, e_l) and tab (n x 13); whether every point converged */
+static PyObject *project_near(PyObject *self, PyObject *const *a, Py_ssize_t n) {
+    if (n != 10) {
+        PyErr_SetString(PyExc_TypeError, "project_near takes 10 arguments");
+        return NULL;
+    }
+    near_fn fn = (near_fn)PyLong_AsVoidPtr(a[0]);
+    const void *road = PyLong_AsVoidPtr(a[1]);
+    Py_ssize_t np_ = PyLong_AsSsize_t(a[2]);
+    long long it = PyLong_AsLongLong(a[5]);
+    double tol = PyFloat_AsDouble(a[6]), step = PyFloat_AsDouble(a[7]);
+    if (PyErr_Occurred()) return NULL;
+    Py_buffer b[4];
+    const Py_ssize_t count[4] = {2 * np_, np_, 3 * np_, 13 * np_};
+    const int slot[4] = {3, 4, 8, 9};
+    int got = 0;
+    for (; got < 4; ++got)
+        if (get_doubles(a[slot[got]], &b[got], count[got], got >= 2, "project_near") < 0)
+            break;
+    PyObject *ok = NULL;
+    if (got == 4) {
+        double *out = (double *)b[2].buf;
+        ok = fn(road, (const double *)b[0].buf, (const double *)b[1].buf, it, tol, step,
+                out, out + np_, out + 2 * np_, (double *)b[3].buf) ? Py_False : Py_True;
+        Py_INCREF(ok);
+    }
+    while (got-- > 0) PyBuffer_Release(&b[got]);
+    return ok;
+}
+
+typedef struct {  /* the resample kernel's (_RESAMPLE) */
+    int64_t n, m;
+    double dt;
+    const double *u, *beyond, *tail_var;
+    const double *xp, *s, *var, *ec;
+    double *out;
+} resample_t;
+typedef void (*resample_fn)(const resample_t *);
+
+/* resample(fn, dt, u, beyond, tail_var, xp, s, var, ec, out): the kernel fn
+   (pmpc_resample) on u, beyond, tail_var (n) and xp, s, var, ec (m >= 2) into out (3 x n) */
+static PyObject *resample(PyObject *self, PyObject *const *a, Py_ssize_t n) {
+    if (n != 10) {
+        PyErr_SetString(PyExc_TypeError, "resample takes 10 arguments");
+        return NULL;
+    }
+    resample_fn fn = (resample_fn)PyLong_AsVoidPtr(a[0]);
+    double dt = PyFloat_AsDouble(a[1]);
+    if (PyErr_Occurred()) return NULL;
+    Py_buffer b[8];
+    int got = 0;
+    for (; got < 8; ++got) {
+        if (PyObject_GetBuffer(a[2 + got], &b[got],
+                               PyBUF_C_CONTIGUOUS | PyBUF_FORMAT
+                               | (got == 7 ? PyBUF_WRITABLE : 0)) < 0)
+            break;
+        if (b[got].itemsize != 8 || strcmp(b[got].format, "d") != 0) {
+            PyBuffer_Release(&b[got]);
+            PyErr_SetString(PyExc_ValueError, "resample: float64 arrays");
+            break;
+        }
+    }
+    PyObject *res = NULL;
+    if (got == 8) {
+        Py_ssize_t rn = b[0].len / 8, rm = b[3].len / 8;
+        if (rm < 2 || b[1].len != b[0].len || b[2].len != b[0].len || b[4].len != b[3].len
+                || b[5].len != b[3].len || b[6].len != b[3].len || b[7].len != 3 * b[0].len) {
+            PyErr_SetString(PyExc_ValueError, "resample: u, beyond, tail_var (n), xp, s, "
+                            "var, ec (m >= 2) and out (3 n)");
+        } else {
+            resample_t q = {rn, rm, dt, b[0].buf, b[1].buf, b[2].buf, b[3].buf, b[4].buf,
+                            b[5].buf, b[6].buf, b[7].buf};
+            fn(&q);
+            res = Py_None;
+            Py_INCREF(res);
+        }
+    }
+    while (got-- > 0) PyBuffer_Release(&b[got]);
+    return res;
+}
+
 static PyMethodDef methods[] = {
     {"frame_table", (PyCFunction)(void (*)(void))frame_table, METH_FASTCALL, NULL},
+    {"project_near", (PyCFunction)(void (*)(void))project_near, METH_FASTCALL, NULL},
+    {"resample", (PyCFunction)(void (*)(void))resample, METH_FASTCALL, NULL},
     {"project_point", (PyCFunction)(void (*)(void))project_point, METH_FASTCALL, NULL},
     {"heading_point", (PyCFunction)(void (*)(void))heading_point, METH_FASTCALL, NULL},
+    {"project_point_heading", (PyCFunction)(void (*)(void))project_point_heading,
+     METH_FASTCALL, NULL},
     {NULL, NULL, 0, NULL}};
 
 static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "pmpc_road_calls", NULL, -1, methods};
@@ -479,7 +606,8 @@ class RoadKernels:
         # the point kernels called from the extension module with Python floats, if compiled
         self._calls = _calls()
         self._point_fns = tuple(ctypes.cast(f, _P).value for f in (
-            lib.pmpc_project_point, lib.pmpc_heading_point, lib.pmpc_frame_table))
+            lib.pmpc_project_point, lib.pmpc_heading_point, lib.pmpc_frame_table,
+            lib.pmpc_project_near))
         self._addr = ctypes.addressof(r)
 
     def project_point(self, x: float, y: float, s: float, max_iter: int, tol: float,
@@ -493,6 +621,16 @@ class RoadKernels:
         if self.lib.pmpc_project_point(self._ref, x, y, s, max_iter, tol, max_step, self._pp):
             return None
         return pt[0], pt[1], pt[2], pt[3] != 0.0
+
+    def project_point_heading(self, x: float, y: float, s: float, max_iter: int, tol: float,
+                              max_step: float):
+        """:meth:`project_point`'s ``(s, e_c, e_l, ok)`` and :meth:`heading_point` at that
+        ``s`` (None where it would be) in one call; None where the first would be, or
+        without the extension module."""
+        if self._calls is None:
+            return None
+        return self._calls.project_point_heading(self._point_fns[0], self._point_fns[1],
+                                                 self._addr, x, y, s, max_iter, tol, max_step)
 
     def heading_point(self, s: float) -> float | None:
         """``Centerline.heading_point``'s heading in floats, or None where its Python
@@ -515,9 +653,20 @@ class RoadKernels:
         return self._tab.copy()
 
     def project_near(self, xy: np.ndarray, s_guess: np.ndarray, max_iter: int, tol: float,
-                     max_step: float):
+                     max_step: float, frame: bool = True):
         """``(s, e_c, e_l, frame table)`` of the warm projection (new arrays; ``s`` not
-        yet wrapped on a closed path), or None when a point did not converge."""
+        yet wrapped on a closed path; the table None unless ``frame``), or None when a
+        point did not converge."""
+        if self._calls is not None:  # xy and s_guess in place (C-contiguous float64)
+            out = np.empty((3, self.n))
+            tab = np.empty((self.n, 13)) if frame else self._tab
+            try:
+                ok = self._calls.project_near(self._point_fns[3], self._addr, self.n, xy,
+                                              s_guess, max_iter, tol, max_step, out, tab)
+            except (TypeError, ValueError, BufferError):  # other arrays: copied below
+                pass
+            else:
+                return (out[0], out[1], out[2], tab if frame else None) if ok else None
         self._pts[...] = xy
         self._guess[:] = s_guess
         p = self._ptrs
@@ -525,7 +674,7 @@ class RoadKernels:
                                       p[1], p[2], p[3], p[0]):
             return None
         out = self._out.copy()
-        return out[0], out[1], out[2], self._tab.copy()
+        return out[0], out[1], out[2], self._tab.copy() if frame else None
 
 
 _RESAMPLER: list = []  # [library or None] once tried
@@ -561,9 +710,16 @@ def _declare_resample(lib) -> None:
     lib.pmpc_resample.restype = None
 
 
+_RESAMPLE_CALL: list = []  # [the extension's resample, the kernel's address] if both
+
+
 def _resampler():
     if not _RESAMPLER:
-        _RESAMPLER.append(compiled_c_once("pmpc_resample", _RESAMPLE, _declare_resample))
+        lib = compiled_c_once("pmpc_resample", _RESAMPLE, _declare_resample)
+        calls = _calls() if lib is not None else None
+        if calls is not None:
+            _RESAMPLE_CALL[:] = calls.resample, ctypes.cast(lib.pmpc_resample, _P).value
+        _RESAMPLER.append(lib)
     return _RESAMPLER[0]
 
 
@@ -576,6 +732,15 @@ def resample(u, beyond, tail_var, nodes, s, var, e_c, dt: float):
     if lib is None:
         return None
     n, m = u.size, nodes.size
+    if _RESAMPLE_CALL:  # the arrays in place (C-contiguous float64), into a new output
+        out = np.empty((3, n))
+        try:
+            _RESAMPLE_CALL[0](_RESAMPLE_CALL[1], dt, u, beyond, tail_var, nodes, s, var, e_c,
+                              out)
+        except (TypeError, ValueError, BufferError):  # other arrays: copied below
+            pass
+        else:
+            return out[0], out[1], out[2]
     try:
         w = _WORK.by_size[(n, m)]
     except AttributeError:

@@ -436,7 +436,8 @@ class Centerline:
         return Frenet(s.reshape(shape), e_c.reshape(shape), e_l.reshape(shape))
 
     def project_near(self, xy: ArrayLike, s_guess: ArrayLike, *, max_iter: int = 8,
-                     tol: float = 0.02, max_step: float = 10.0) -> tuple[Frenet, PathFrame]:
+                     tol: float = 0.02, max_step: float = 10.0, frame: bool = True
+                     ) -> tuple[Frenet, PathFrame | None]:
         """:meth:`project` of points near a good guess, with the path frame there.
 
         Newton on ``t(s)·(p − r(s)) = 0`` (the same fixed point as :meth:`project`) with
@@ -451,21 +452,22 @@ class Centerline:
         -------
         Frenet
             As :meth:`project` (``s`` wrapped into [0, L) on a closed path).
-        PathFrame
-            The frame at the last iterate, within ``tol`` of ``s``.
+        PathFrame or None
+            The frame at the last iterate, within ``tol`` of ``s``; None unless ``frame``
+            (a receiver of a plan without covariances needs none).
         """
         pts = np.asarray(xy, dtype=float).reshape(-1, 2)
         s = np.array(s_guess, dtype=float).reshape(-1)
         fit = self._fit
         kern = self._kernels(s.size) if s.size == pts.shape[0] else None
         if kern is not None:  # the iterations below in one native call (same numbers)
-            got = kern.project_near(pts, s, max_iter, tol, max_step)
+            got = kern.project_near(pts, s, max_iter, tol, max_step, frame)
             if got is not None:  # else a point did not converge: the path below decides
                 s, e_c, e_l, table = got
                 if fit.closed:
                     s = s % fit.length
                     s[s >= fit.length] = 0.0
-                return Frenet(s, e_c, e_l), _as_frame(table)
+                return Frenet(s, e_c, e_l), _as_frame(table) if frame else None
         for _ in range(max_iter):
             fr = self._frame_table(s)  # columns [s, x, y, Φ, κ, p_L, p_R, t, n]
             d = pts - fr[:, 1:3]
@@ -489,16 +491,16 @@ class Centerline:
         ok = np.abs(moved) < tol
         e_c, e_l = e_c - kappa * e_l * moved, e_l + (kappa * e_c - 1.0) * moved
         s = s_new
-        frame = _as_frame(fr)
+        at = _as_frame(fr) if frame else None
         if not ok.all():
             bad = ~ok
             far = self.project(pts[bad])
             s[bad], e_c[bad], e_l[bad] = far.s, far.e_c, far.e_l
-            frame = self.frame(s)
+            at = self.frame(s) if frame else None
         if fit.closed:
             s = s % fit.length
             s[s >= fit.length] = 0.0
-        return Frenet(s, e_c, e_l), frame
+        return Frenet(s, e_c, e_l), at
 
     def project_point(self, x: float, y: float, s_guess: float, *, max_iter: int = 12,
                       tol: float = 1e-4, max_step: float = 10.0) -> tuple[float, float, float]:
@@ -525,6 +527,23 @@ class Centerline:
             if s >= self._fit.length:  # -1e-17 % L rounds to L
                 s = 0.0
         return s, e_c, e_l
+
+    def project_point_heading(self, x: float, y: float, s_guess: float, *,
+                              max_iter: int = 12, tol: float = 1e-4, max_step: float = 10.0
+                              ) -> tuple[float, float, float, float]:
+        """:meth:`project_point` and the :meth:`heading_point` [rad] at its ``s``:
+        ``(s, e_c, e_l, Φ(s))``, in one native call where compiled (an open path; the same
+        kernels, so the same numbers)."""
+        x, y, s_guess = float(x), float(y), float(s_guess)
+        if _FRAME_FNS and not self._fit.closed:  # (closed: s is wrapped in between)
+            kern = self._kernels(next(iter(_FRAME_FNS)))
+            if kern is not None:
+                got = kern.project_point_heading(x, y, s_guess, max_iter, tol, max_step)
+                if got is not None and got[3] and got[4] is not None:
+                    return got[0], got[1], got[2], got[4]
+        s, e_c, e_l = self.project_point(x, y, s_guess, max_iter=max_iter, tol=tol,
+                                         max_step=max_step)
+        return s, e_c, e_l, self.heading_point(s)
 
     def heading_point(self, s: float) -> float:
         """:meth:`heading` [rad] at one progress ``s`` [m], in floats (in one native call
