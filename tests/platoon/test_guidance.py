@@ -181,3 +181,43 @@ def test_open_rate_is_validated_with_its_field_name():
     from platoonmpc.supervisor.regime import SupervisorConfig
     with pytest.raises(ConfigError, match="open_rate_mps"):
         build(SupervisorConfig, {"open_rate_mps": -1.0})
+
+
+def test_front_bound_native_equals_the_numpy_path():
+    """The native choice of front_bound (platoon._native) is NumPy's bit for bit: random
+    data, near ties, NaN, ±inf; the track itself where it is the lower everywhere; arrays
+    it does not take (other lengths, dtypes, strides) give None (the NumPy path)."""
+    from platoonmpc.platoon import _native
+    x = np.zeros(4)
+    if _native.front_bound(1.0, (x, x), x, x) is None:
+        pytest.skip("no compiler or Python headers: the NumPy path only")
+    rng = np.random.default_rng(11)
+    saved = list(_native._MODULE)
+    for trial in range(3000):
+        n = int(rng.integers(1, 30))
+        s_t, sig_t = rng.normal(50, 1, n), rng.uniform(0, 1, n)
+        gap = rng.choice([rng.uniform(-0.1, 2.0), 0.0, 1e-13])
+        s_p, sig_p = s_t + gap, sig_t.copy()
+        if trial % 2:
+            sig_p = rng.uniform(0, 1, n)
+        if trial % 7 == 0:
+            arr = (s_t, sig_t, s_p, sig_p)[trial % 4]
+            arr[rng.integers(n)] = rng.choice([np.nan, np.inf, -np.inf])
+        beta = float(rng.choice([1.645, 0.0, 2.5]))
+        track = (s_t, sig_t)
+        pred = _pred(2, list(s_p), sigma=0.0)
+        object.__setattr__(pred, "sigma_s", sig_p)
+        with np.errstate(invalid="ignore"):
+            got = front_bound(Regime.OPERATIONAL, pred, track, beta)
+            _native._MODULE[:] = [None]
+            try:
+                want = front_bound(Regime.OPERATIONAL, pred, track, beta)
+            finally:
+                _native._MODULE[:] = saved
+        assert (got is track) == (want is track)
+        for g, w in zip(got, want):
+            assert np.array_equal(g, w, equal_nan=True)
+            assert np.array_equal(np.signbit(g), np.signbit(w))
+    assert _native.front_bound(1.0, (x, x), x, np.zeros(3)) is None
+    assert _native.front_bound(1.0, (x, x), x, np.zeros(4, np.float32)) is None
+    assert _native.front_bound(1.0, (x, x), x, np.zeros(8)[::2]) is None

@@ -53,7 +53,12 @@ target (a cut-in, a lane change) and restarts the track from it.
 
 Cost: one :meth:`~PredecessorEstimator.step` is a handful of float operations (closed-form
 2×2 algebra, no NumPy), a few microseconds; :meth:`~PredecessorEstimator.predict_horizon`
-two vector expressions on cached horizon times.
+two vector expressions on cached horizon times, evaluated node by node in one call of a
+small extension module (:func:`platoonmpc.codegen.compiled_extension`, compiled at first
+use; ≈ 10 NumPy calls' overhead saved) with NumPy's operations in its order and
+floating-point contraction off, so with its numbers bit for bit; without a compiler or
+Python's headers, or where a result is not finite or a variance negative (NumPy decides,
+and warns), the NumPy expressions run (tests/estimation compare both).
 """
 
 from __future__ import annotations
@@ -64,6 +69,7 @@ from statistics import NormalDist
 import numpy as np
 from pydantic import Field
 
+from ..codegen import compiled_extension
 from ..config import Frozen
 from ..vehicle.params import VehicleParams
 from .radar import RadarConfig, RadarReturn
@@ -339,11 +345,24 @@ class PredecessorEstimator:
             tau = self._horizons[key] = (t1, t1 * t1, self._q * (t1 ** 3 / 3.0))
         t1, t2, qt3 = tau
         a = self.decel_ + self.cfg.decel_deadband_mps2
-        if self.cfg.braking_preview and a < 0.0 and self._v > 0.0:
-            # braking at a until standstill, then held (cars do not reverse)
+        braking = self.cfg.braking_preview and a < 0.0 and self._v > 0.0
+        if braking:  # braking at a until standstill, then held (cars do not reverse)
             tb = min(self._v / -a, self.cfg.decel_hold_s)  # braking ends: stop or hold time
-            tt = np.minimum(t1, tb)
             v_end = self._v + a * tb
+        else:
+            tb = v_end = 0.0
+        calls = _CALLS[0] if _CALLS else _horizon_calls()
+        if calls is not None:  # the expressions below node by node, in one call
+            out = np.empty((2, t1.size))
+            try:
+                done = calls.horizon(t1, t2, qt3, self._s, self._v, braking, a, tb, v_end,
+                                     self._a, 2.0 * self._b, self._c, out)
+            except (TypeError, ValueError, BufferError):  # numbers it does not take
+                done = False
+            if done:
+                return out[0], out[1]
+        if braking:
+            tt = np.minimum(t1, tb)
             s = self._s + self._v * tt + 0.5 * a * tt * tt + v_end * (t1 - tt)
         else:
             s = self._s + self._v * t1
@@ -425,6 +444,96 @@ def v2v_measurement(pred, Ts: float, sigma_v_mps: float = 0.5) -> tuple[float, f
         return float(s[0]), float(pred.sigma_s[0]), None, None
     s0, s1 = float(s[0]), float(s[1])
     return s0, float(pred.sigma_s[0]), float((s1 - s0) / Ts), float(sigma_v_mps)
+
+
+_HORIZON_SOURCE = r"""
+#ifdef __clang__
+#pragma clang fp contract(off)
+#else
+#pragma GCC optimize("fp-contract=off")
+#endif
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <math.h>
+#include <string.h>
+
+/* horizon(t1, t2, qt3, s, v, braking, a, tb, v_end, P_ss, 2 P_sv, P_vv, out):
+   PredecessorEstimator.predict_horizon's s and sqrt(var) into out (2 x n), NumPy's
+   operations in its order (np.minimum's NaN rule); False where a result is not finite or a
+   variance negative (the caller's NumPy path then decides, and warns as it does) */
+static PyObject *horizon(PyObject *self, PyObject *const *a, Py_ssize_t n) {
+    if (n != 13) {
+        PyErr_SetString(PyExc_TypeError, "horizon takes 13 arguments");
+        return NULL;
+    }
+    double s0 = PyFloat_AsDouble(a[3]), v = PyFloat_AsDouble(a[4]);
+    int braking = PyObject_IsTrue(a[5]);
+    double acc = PyFloat_AsDouble(a[6]), tb = PyFloat_AsDouble(a[7]);
+    double v_end = PyFloat_AsDouble(a[8]), pa = PyFloat_AsDouble(a[9]);
+    double pb2 = PyFloat_AsDouble(a[10]), pc = PyFloat_AsDouble(a[11]);
+    if (PyErr_Occurred()) return NULL;
+    Py_buffer b[4];
+    int got = 0;
+    for (; got < 4; ++got) {
+        PyObject *obj = got < 3 ? a[got] : a[12];
+        int flags = PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (got == 3 ? PyBUF_WRITABLE : 0);
+        if (PyObject_GetBuffer(obj, &b[got], flags) < 0) break;
+        if (b[got].itemsize != 8 || strcmp(b[got].format, "d") != 0
+                || b[got].len != (got == 3 ? 2 : 1) * b[0].len) {
+            PyBuffer_Release(&b[got]);
+            PyErr_SetString(PyExc_ValueError, "horizon: float64 t1, t2, qt3 (n), out (2, n)");
+            break;
+        }
+    }
+    PyObject *res = NULL;
+    if (got == 4) {
+        const double *t1 = b[0].buf, *t2 = b[1].buf, *qt3 = b[2].buf;
+        double *out = b[3].buf, half_a = 0.5 * acc;
+        Py_ssize_t m = b[0].len / 8;
+        int ok = 1;
+        for (Py_ssize_t i = 0; i < m; ++i) {
+            double s;
+            if (braking) {
+                double tt = (t1[i] <= tb || isnan(t1[i])) ? t1[i] : tb;
+                s = s0 + v * tt;
+                s = s + half_a * tt * tt;
+                s = s + v_end * (t1[i] - tt);
+            } else {
+                s = s0 + v * t1[i];
+            }
+            double var = pa + pb2 * t1[i];
+            var = var + pc * t2[i];
+            var = var + qt3[i];
+            if (!(var >= 0.0) || isinf(var) || !isfinite(s)) ok = 0;
+            out[i] = s;
+            out[m + i] = sqrt(var);
+        }
+        res = ok ? Py_True : Py_False;
+        Py_INCREF(res);
+    }
+    while (got-- > 0) PyBuffer_Release(&b[got]);
+    return res;
+}
+
+static PyMethodDef methods[] = {
+    {"horizon", (PyCFunction)(void (*)(void))horizon, METH_FASTCALL, NULL},
+    {NULL, NULL, 0, NULL}};
+
+static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "pmpc_predecessor_calls", NULL, -1,
+                                    methods};
+
+PyMODINIT_FUNC PyInit_pmpc_predecessor_calls(void) { return PyModule_Create(&module); }
+"""
+
+_CALLS: list = []  # [module or None] once tried
+
+
+def _horizon_calls():
+    """The extension module of :meth:`PredecessorEstimator.predict_horizon`'s expressions,
+    or None (no compiler or no Python headers)."""
+    if not _CALLS:
+        _CALLS.append(compiled_extension("pmpc_predecessor_calls", _HORIZON_SOURCE))
+    return _CALLS[0]
 
 
 __all__ = ["PredecessorConfig", "PredecessorEstimator", "path_speed", "v2v_measurement"]

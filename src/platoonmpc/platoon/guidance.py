@@ -28,6 +28,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..comm.message import Regime
+from . import _native
 from .graph import NeighbourWeights
 
 __all__ = ["follower_reference", "front_bound", "formation_offset", "shaped_reference"]
@@ -96,6 +97,9 @@ def front_bound(regime: Regime, pred, track, beta: float):
         return None, None
     if track is None:
         return pred.s, pred.sigma_s
+    got = _native.front_bound(beta, track, pred.s, pred.sigma_s)  # (the lines below)
+    if got is not None:
+        return got
     s_t, sig_t = track
     use_track = s_t - beta * sig_t < pred.s - beta * pred.sigma_s
     if use_track.all():  # (the common case: the track's bound is the lower at every node)
