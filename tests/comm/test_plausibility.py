@@ -117,3 +117,32 @@ def test_physics_and_history_checks_equal_their_numpy_operations():
                      np.zeros((21, 2, 2)))
     assert PlausibilityChecker(PlausibilityConfig()).check_physics(msg) == \
         "speed 90.0 m/s beyond 70"
+
+
+def test_plan_extremes_extension_and_ctypes_calls_agree():
+    """The extension module's call on the plan in place and the ctypes call on its copy
+    (no extension module, or a plan it does not take): the same bits, NaN and inf too."""
+    import numpy as np
+
+    from platoonmpc.comm import _native
+
+    rng = np.random.default_rng(9)
+    if _native.plan_extremes(np.zeros((3, 2)), 0.1) is None:
+        return  # no compiler: the NumPy path is the only one
+    saved = list(_native._CALLS)
+    for trial in range(500):
+        n = int(rng.choice([2, 3, 21]))
+        xy = np.cumsum(rng.normal(0, 3.0, (n, 2)), axis=0)
+        if trial % 9 == 0:
+            xy[rng.integers(n), rng.integers(2)] = rng.choice([np.nan, np.inf])
+        dt = float(rng.choice([0.05, 0.1, 0.37]))
+        got = _native.plan_extremes(xy, dt)
+        _native._CALLS[:] = [None]
+        try:
+            want = _native.plan_extremes(xy, dt)
+        finally:
+            _native._CALLS[:] = saved
+        assert np.array_equal(np.array(got), np.array(want), equal_nan=True)
+        wide = np.repeat(xy, 2, axis=0)[::2]  # not contiguous: the copying call
+        assert np.array_equal(np.array(_native.plan_extremes(wide, dt)), np.array(want),
+                              equal_nan=True)

@@ -2,9 +2,12 @@
 
 :meth:`~platoonmpc.comm.plausibility.PlausibilityChecker.check_physics` takes the largest
 speed and acceleration along a received plan: eight NumPy calls on arrays of N entries,
-whose per-call cost dominated. Here it is one C call, compiled at first use by
-:func:`platoonmpc.codegen.compiled_c` (cached; no compiler: :func:`plan_extremes` returns
-None and the checker keeps its NumPy path). The operations are NumPy's, in its order,
+whose per-call cost dominated. Here it is one C call, compiled at first use (cached): from
+a small extension module (:func:`platoonmpc.codegen.compiled_extension`, the same kernel
+source with a call taking the plan through the buffer protocol, ≈ 0.05 µs where ctypes'
+argument conversion and the plan's copy into a buffer of known address cost ≈ 1.5 µs);
+without Python's headers through ctypes (:func:`platoonmpc.codegen.compiled_c`); no
+compiler: :func:`plan_extremes` returns None and the checker keeps its NumPy path. The operations are NumPy's, in its order,
 with libm's ``hypot`` (NumPy's) and floating-point contraction off, so the numbers are
 NumPy's bit for bit (tests/comm).
 """
@@ -16,7 +19,7 @@ import threading
 
 import numpy as np
 
-from ..codegen import compiled_c_once
+from ..codegen import compiled_c_once, compiled_extension
 
 _SOURCE = r"""
 #ifdef __clang__
@@ -50,6 +53,45 @@ void pmpc_plan_extremes(const double *xy, int64_t n, double dt, double *out) {
 }
 """
 
+_GLUE_HEAD = r"""
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <string.h>
+"""
+
+_GLUE = r"""
+/* plan_extremes(xy, dt): pmpc_plan_extremes of a C-contiguous float64 plan (n x 2, n >= 2)
+   as a tuple of two floats */
+static PyObject *plan_extremes(PyObject *self, PyObject *const *a, Py_ssize_t n) {
+    if (n != 2) {
+        PyErr_SetString(PyExc_TypeError, "plan_extremes takes 2 arguments");
+        return NULL;
+    }
+    double dt = PyFloat_AsDouble(a[1]), out[2];
+    if (PyErr_Occurred()) return NULL;
+    Py_buffer b;
+    if (PyObject_GetBuffer(a[0], &b, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) return NULL;
+    if (b.itemsize != 8 || strcmp(b.format, "d") != 0 || b.len % 16 != 0 || b.len < 32) {
+        PyBuffer_Release(&b);
+        PyErr_SetString(PyExc_ValueError, "plan_extremes: float64 plan (n, 2), n >= 2");
+        return NULL;
+    }
+    pmpc_plan_extremes((const double *)b.buf, b.len / 16, dt, out);
+    PyBuffer_Release(&b);
+    return Py_BuildValue("dd", out[0], out[1]);
+}
+
+static PyMethodDef methods[] = {
+    {"plan_extremes", (PyCFunction)(void (*)(void))plan_extremes, METH_FASTCALL, NULL},
+    {NULL, NULL, 0, NULL}};
+
+static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "pmpc_plan_calls", NULL, -1,
+                                    methods};
+
+PyMODINIT_FUNC PyInit_pmpc_plan_calls(void) { return PyModule_Create(&module); }
+"""
+
+_CALLS: list = []  # [the extension's plan_extremes or None] once tried
 _LIB: list = []  # [library or None] once tried: the hot path's check without a lock
 _OUT = threading.local()
 
@@ -70,6 +112,14 @@ def plan_extremes(xy: np.ndarray, dt: float) -> tuple[float, float] | None:
     """Largest node-to-node speed and acceleration [m/s, m/s²] of the plan ``xy`` (n, 2)
     (C-contiguous float64, n ≥ 2; the acceleration is -inf for n = 2) at node spacing
     ``dt`` [s]; None without a compiler."""
+    if not _CALLS:
+        mod = compiled_extension("pmpc_plan_calls", _GLUE_HEAD + _SOURCE + _GLUE)
+        _CALLS.append(None if mod is None else mod.plan_extremes)
+    if _CALLS[0] is not None:
+        try:
+            return _CALLS[0](xy, dt)
+        except (TypeError, ValueError, BufferError):  # other arrays: the copy below
+            pass
     lib = _LIB[0] if _LIB else _load()
     if lib is None:
         return None
