@@ -346,3 +346,22 @@ def test_zero_covariance_fast_paths_give_the_constructors_bytes_and_message():
     bad[3, 1] = np.nan
     with pytest.raises(MessageError, match="xy"):
         V2VMessage.encode(4, 9, 3.2, 0.1, 4.75, 1.9, 1, bad, np.zeros((21, 2, 2)))
+
+
+def test_all_finite_equals_numpys_test():
+    """The wire's finiteness test (comm._native.all_finite) answers as
+    ``np.isfinite(a).all()``: strided views, 0-d, empty, NaN/±inf anywhere, other dtypes."""
+    import numpy as np
+
+    from platoonmpc.comm._native import all_finite
+
+    rng = np.random.default_rng(13)
+    for trial in range(2000):
+        a = rng.normal(0, 1e3, (int(rng.integers(0, 25)), 7, 2))
+        if a.size and trial % 3:
+            a.flat[rng.integers(a.size)] = rng.choice([np.nan, np.inf, -np.inf])
+        for view in (a, a[:, :3, 0], a[::2, 1:, :], a.T, a[:, 2, 1], a.reshape(-1)[:5]):
+            assert all_finite(view) is bool(np.isfinite(view).all())
+    for a in (np.float64(np.nan), np.float64(1.0), np.zeros(3, np.float32),
+              np.array([np.inf], np.float32), np.zeros((1,) * 9)):
+        assert all_finite(a) is bool(np.isfinite(a).all())

@@ -7,7 +7,8 @@ a small extension module (:func:`platoonmpc.codegen.compiled_extension`, the sam
 source with a call taking the plan through the buffer protocol, ≈ 0.05 µs where ctypes'
 argument conversion and the plan's copy into a buffer of known address cost ≈ 1.5 µs);
 without Python's headers through ctypes (:func:`platoonmpc.codegen.compiled_c`); no
-compiler: :func:`plan_extremes` returns None and the checker keeps its NumPy path. The operations are NumPy's, in its order,
+compiler: :func:`plan_extremes` returns None and the checker keeps its NumPy path. The
+module's :func:`all_finite` is the wire's finiteness test of a plan (sender and receiver). The operations are NumPy's, in its order,
 with libm's ``hypot`` (NumPy's) and floating-point contraction off, so the numbers are
 NumPy's bit for bit (tests/comm).
 """
@@ -19,7 +20,6 @@ import threading
 
 import numpy as np
 
-from ..codegen import compiled_c_once, compiled_extension
 
 _SOURCE = r"""
 #ifdef __clang__
@@ -81,8 +81,35 @@ static PyObject *plan_extremes(PyObject *self, PyObject *const *a, Py_ssize_t n)
     return Py_BuildValue("dd", out[0], out[1]);
 }
 
+/* all_finite(a): whether every entry of a float64 array (any strides, up to 8 axes) is
+   finite (isfinite: no arithmetic, no floating-point flags) */
+static PyObject *all_finite(PyObject *self, PyObject *obj) {
+    Py_buffer b;
+    if (PyObject_GetBuffer(obj, &b, PyBUF_RECORDS_RO) < 0) return NULL;
+    if (b.itemsize != 8 || strcmp(b.format, "d") != 0 || b.ndim > 8) {
+        PyBuffer_Release(&b);
+        PyErr_SetString(PyExc_ValueError, "all_finite: a float64 array of up to 8 axes");
+        return NULL;
+    }
+    Py_ssize_t total = 1, idx[8] = {0};
+    for (int k = 0; k < b.ndim; ++k) total *= b.shape[k];
+    int ok = 1;
+    for (Py_ssize_t i = 0; i < total && ok; ++i) {
+        const char *p = (const char *)b.buf;
+        for (int k = 0; k < b.ndim; ++k) p += idx[k] * b.strides[k];
+        ok = isfinite(*(const double *)p);
+        for (int k = b.ndim - 1; k >= 0; --k) {  /* the next index, C order */
+            if (++idx[k] < b.shape[k]) break;
+            idx[k] = 0;
+        }
+    }
+    PyBuffer_Release(&b);
+    return PyBool_FromLong(ok);
+}
+
 static PyMethodDef methods[] = {
     {"plan_extremes", (PyCFunction)(void (*)(void))plan_extremes, METH_FASTCALL, NULL},
+    {"all_finite", (PyCFunction)all_finite, METH_O, NULL},
     {NULL, NULL, 0, NULL}};
 
 static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "pmpc_plan_calls", NULL, -1,
@@ -91,7 +118,27 @@ static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "pmpc_plan_calls", NU
 PyMODINIT_FUNC PyInit_pmpc_plan_calls(void) { return PyModule_Create(&module); }
 """
 
-_CALLS: list = []  # [the extension's plan_extremes or None] once tried
+_CALLS: list = []  # [the extension module or None] once tried
+
+
+def _calls():
+    if not _CALLS:
+        from ..codegen import compiled_extension  # (on first use: the wire imports light)
+        _CALLS.append(compiled_extension("pmpc_plan_calls", _GLUE_HEAD + _SOURCE + _GLUE))
+    return _CALLS[0]
+
+
+def all_finite(a: np.ndarray) -> bool:
+    """``bool(np.isfinite(a).all())`` of a float array: one native pass over a float64
+    array in place (any strides; ≈ 0.2 µs where NumPy's two calls take ≈ 2–3 µs), else
+    NumPy's."""
+    mod = _CALLS[0] if _CALLS else _calls()
+    if mod is not None:
+        try:
+            return mod.all_finite(a)
+        except (TypeError, ValueError, BufferError):  # not float64 (or > 8 axes)
+            pass
+    return bool(np.isfinite(a).all())
 _LIB: list = []  # [library or None] once tried: the hot path's check without a lock
 _OUT = threading.local()
 
@@ -104,6 +151,7 @@ def _declare(lib) -> None:
 
 def _load():
     if not _LIB:
+        from ..codegen import compiled_c_once
         _LIB.append(compiled_c_once("pmpc_plan_extremes", _SOURCE, _declare))
     return _LIB[0]
 
@@ -112,12 +160,10 @@ def plan_extremes(xy: np.ndarray, dt: float) -> tuple[float, float] | None:
     """Largest node-to-node speed and acceleration [m/s, m/s²] of the plan ``xy`` (n, 2)
     (C-contiguous float64, n ≥ 2; the acceleration is -inf for n = 2) at node spacing
     ``dt`` [s]; None without a compiler."""
-    if not _CALLS:
-        mod = compiled_extension("pmpc_plan_calls", _GLUE_HEAD + _SOURCE + _GLUE)
-        _CALLS.append(None if mod is None else mod.plan_extremes)
-    if _CALLS[0] is not None:
+    mod = _CALLS[0] if _CALLS else _calls()
+    if mod is not None:
         try:
-            return _CALLS[0](xy, dt)
+            return mod.plan_extremes(xy, dt)
         except (TypeError, ValueError, BufferError):  # other arrays: the copy below
             pass
     lib = _LIB[0] if _LIB else _load()

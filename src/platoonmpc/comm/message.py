@@ -58,6 +58,7 @@ from enum import IntEnum
 import numpy as np
 
 from ..errors import MessageError
+from ._native import all_finite
 
 MESSAGE_VERSION = 1
 """Version of the wire format written by :meth:`V2VMessage.to_bytes`."""
@@ -198,6 +199,7 @@ class V2VMessage:
         exactly symmetric covariances that pass its positive semi-definite test at once)
         are checked with a few vectorised tests over the packed payload; anything else
         goes through the constructor, which normalises or names the first bad field.
+        A sender without covariances passes :func:`zero_covariances` (known zero at once).
         """
         if (type(sender) is int and type(seq) is int and 0 <= sender <= 0xFFFF
                 and 0 <= seq <= 0xFFFFFFFF and type(xy) is np.ndarray
@@ -208,7 +210,8 @@ class V2VMessage:
                 and _REGIME_OF.get(regime) is not None
                 and _plain_scalars(t_send, dt, length_m, width_m, formation_offset_m,
                                    speed_mps)):
-            zero = not cov.view(np.uint64).any()  # all +0.0: symmetric
+            zero = cov is _ZERO_COVS.get(cov.shape[0]) or not cov.view(np.uint64).any()
+            # (all +0.0, the shared zero_covariances(n) at once: symmetric)
             if zero or (cov[:, 0, 1] == cov[:, 1, 0]).all():
                 wire = _pack(sender, seq, int(regime), t_send, dt, length_m, width_m,
                              formation_offset_m, speed_mps, xy, cov, check=True, zero=zero)
@@ -270,7 +273,7 @@ class V2VMessage:
             # covariances all +0.0 (no GP): finite and PSD, one shared read-only array
             # the positions read from the payload, a private copy: ``data`` may be mutable
             xy = np.ndarray((n, 2), _F8, buf, _HEADER.size).copy()
-            if np.isfinite(xy).all():
+            if all_finite(xy):
                 xy.setflags(write=False)
                 msg = object.__new__(cls)
                 msg.__dict__.update(sender=sender, seq=seq, t_send=t_send, dt=dt,
@@ -285,7 +288,7 @@ class V2VMessage:
         # positive semi-definite fast path): then they are not validated a second time.
         if (regime in _REGIME_OF
                 and _plain_scalars(t_send, dt, length, width, offset, speed)
-                and np.isfinite(arr).all() and _wire_cov_ok(u)):
+                and all_finite(arr) and _wire_cov_ok(u)):
             xy = arr[:2 * n].reshape(n, 2).copy()  # private: ``data`` may be mutable
             cov = u.take(_FLAT_OF_WIRE, axis=1).reshape(n, 2, 2)
             xy.setflags(write=False)
@@ -350,13 +353,13 @@ def _pack(sender: int, seq: int, regime: int, t_send: float, dt: float, length: 
                         length, width, offset, speed)
     if zero or (zero is None and not cov.view(np.uint64).any()):
         # all +0.0 (no GP): finite, PSD, and zero bytes on the wire
-        if check and not np.isfinite(xy).all():
+        if check and not all_finite(xy):
             return None
         body = head + xy.astype("<f8", copy=False).tobytes() + _zero_bytes(24 * n)
         return body + _CRC.pack(zlib.crc32(body))
     wire_cov = cov.reshape(n, 4).take(_WIRE_OF_FLAT, axis=1)   # (xx, xy, yy) per node
     payload = np.concatenate((xy.reshape(-1), wire_cov.reshape(-1)))
-    if check and not (np.isfinite(payload).all() and _wire_cov_ok(wire_cov)):
+    if check and not (all_finite(payload) and _wire_cov_ok(wire_cov)):
         return None
     body = head + payload.astype("<f8", copy=False).tobytes()
     return body + _CRC.pack(zlib.crc32(body))
@@ -510,4 +513,5 @@ def _check_psd(a, b, c) -> None:
                            f"eigenvalue {lam_min[j] * scale[j]:.3g} m²)")
 
 
-__all__ = ["MESSAGE_VERSION", "Regime", "V2VMessage", "node_numbers", "zero_covariances"]
+__all__ = ["MESSAGE_VERSION", "Regime", "V2VMessage", "all_finite", "node_numbers",
+           "zero_covariances"]

@@ -38,7 +38,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ..comm.message import MessageError, Regime, V2VMessage
+from ..comm.message import (MessageError, Regime, V2VMessage, all_finite,
+                            zero_covariances)
 from ..comm.plausibility import PlausibilityChecker, PlausibilityConfig
 from ..estimation.predecessor import (PredecessorConfig, PredecessorEstimator, path_speed,
                                       v2v_measurement)
@@ -175,8 +176,7 @@ class Car:
         cfg = controller.cfg
         self.Ts, self.N, self.beta = cfg.Ts, cfg.N, cfg.limits.beta
         self._horizon = np.arange(self.N + 1) * self.Ts
-        self._zero_cov = np.zeros((self.N + 1, 2, 2))  # the broadcast's without the GP
-        self._zero_cov.setflags(write=False)
+        self._zero_cov = zero_covariances(self.N + 1)  # the broadcast's without the GP
         self._needed = set(self.listens) | ({predecessor} if predecessor is not None else set())
         self._only_listens = self._needed == set(self.listens)  # heard: eq. (2)'s senders only
         self._latest: dict[int, V2VMessage] = {}
@@ -325,8 +325,7 @@ class Car:
         self._u_applied = res.command
         cov = res.cov_pred[:, :2, :2] if res.cov_pred is not None else self._zero_cov
         msg = None
-        if np.isfinite(res.x_pred[:, :3]).all() and (cov is self._zero_cov
-                                                      or np.isfinite(cov).all()):
+        if all_finite(res.x_pred[:, :3]) and (cov is self._zero_cov or all_finite(cov)):
             msg = self._message(t, res.x_pred[:, :2], cov, res.x_pred[:, 2])
         else:  # a plan that is no plan is not broadcast: the neighbours' copy ages instead
             self.broadcasts_skipped += 1
