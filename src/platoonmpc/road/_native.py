@@ -28,12 +28,16 @@ division by zero) makes a kernel return nonzero, and the caller then runs its ow
 which decides. The tests compare both paths bit for bit (tests/road/test_road_native.py).
 
 **Calls.** The one-point kernels (``project_point``, ``heading_point``: three and two calls
-per car and step in a platoon, by the car, its controller and the world) and the frame
-table are called from a small extension module (:func:`_calls`, built with
-:func:`~platoonmpc.codegen.compiled_extension`) through the kernels' addresses: the same
-machine code, without ctypes' argument conversion (measured hot: ``project_point``
-2.4 → 1.1 µs, ``heading_point`` 1.5 → 0.65 µs, its Python floats before). Without Python's
-headers the kernels are called through ctypes as before.
+per car and step in a platoon, by the car, its controller and the world; the car's and the
+controller's pair as one ``project_point_heading`` call on an open path), the frame table,
+``project_near`` and the re-sampling are called from a small extension module
+(:func:`_calls`, built with :func:`~platoonmpc.codegen.compiled_extension`) through the
+kernels' addresses: the same machine code, without ctypes' argument conversion, and the
+arrays (C-contiguous float64) read and written in place through the buffer protocol
+instead of being copied through work buffers (measured hot: ``project_point``
+2.4 → 1.1 µs, ``heading_point`` 1.5 → 0.65 µs; a reconstruction 14.3 → 9.1 µs with
+``project_near(frame=False)`` for a plan without covariances). Arrays the module does not
+take, and every call without Python's headers, go through ctypes and the work buffers.
 """
 
 from __future__ import annotations
