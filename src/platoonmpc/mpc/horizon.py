@@ -362,7 +362,7 @@ class RecedingHorizonController:
         if reference.closed:  # projection wraps into [0, L); the plan's progress does not
             L, guess = reference.length, float(self.xbar[0, 6])
             s0 = guess + (s0 - guess + L / 2) % L - L / 2
-            phi = reference.heading_point(s0)
+            phi = reference.heading_point(s0)  # (Φ on the plan's lap, not the wrapped s's)
         x0 = self.xbar[0]
         psi_plan = float(x0[2])
         x0[:6], x0[6] = state6, s0
