@@ -56,6 +56,7 @@ from pydantic_core import PydanticCustomError
 
 from ..config import Frozen
 from ..vehicle.params import VehicleParams
+from . import _native
 
 Pose = Sequence[float]
 """A true planar 6-state ``[X, Y, φ, v_x, v_y, ω]`` [m, m, rad, m/s, m/s, rad/s] (body-frame
@@ -173,6 +174,11 @@ class Radar:
         if cfg.near_range_m > 0:
             self._cones.append((math.radians(cfg.near_fov_half_angle_deg), cfg.near_range_m))
         self._reach = max(r for _, r in self._cones)
+        # what the scene kernel (estimation._native) needs of this radar, as plain floats
+        self._geometry = (self.mount_x_m, float(self._reach), float(cfg.path_half_width_m),
+                          float(cfg.course_min_speed_mps)) + tuple(
+            v for half, reach in self._cones
+            for v in (half, float(reach), math.cos(half), math.sin(half)))
         self._sig = (cfg.sigma_range_m, cfg.sigma_range_rate_mps,
                      math.radians(cfg.sigma_azimuth_deg))
         self.calls = 0
@@ -198,8 +204,9 @@ class Radar:
         self.calls += 1
         return self._noisy(self._draw(), self.true_return(ego, targets))
 
-    def _noisy(self, noise: list[float], hit: RadarReturn | None) -> RadarReturn | None:
-        """``hit`` (a true return or None) with this call's ``noise`` (:meth:`_draw`)."""
+    def _noisy(self, noise: list[float], hit) -> RadarReturn | None:
+        """``hit`` (a true return, a ``(range, range rate, azimuth)`` tuple, or None) with
+        this call's ``noise`` (:meth:`_draw`)."""
         if hit is None:
             return None
         if noise[0] < self.cfg.dropout_prob:
@@ -207,9 +214,10 @@ class Radar:
             return None
         self.detections += 1
         cfg, (sr, sv, sa) = self.cfg, self._sig
-        return RadarReturn(max(hit.range_m + cfg.range_bias_m + sr * noise[1], 0.0),
-                           hit.range_rate_mps + cfg.range_rate_bias_mps + sv * noise[2],
-                           hit.azimuth_rad + sa * noise[3])
+        rng, rate, az = hit
+        return RadarReturn(max(rng + cfg.range_bias_m + sr * noise[1], 0.0),
+                           rate + cfg.range_rate_bias_mps + sv * noise[2],
+                           az + sa * noise[3])
 
     def true_return(self, ego: Pose, targets: Sequence[Target]) -> RadarReturn | None:
         """The noise-free return (same selection and geometry as :meth:`measure`).
@@ -329,8 +337,20 @@ def scene_returns(radars: Sequence["Radar | None"], states: Sequence[Pose],
         (:func:`_scene_returns_arrays`): a radar of 150 m in a long platoon with a car
         every 15 m has ≈ 20 cars around it, and the loop's Python iterations cost ≈ 2 µs
         each, so its cost per car would grow with the platoon; below, that call itself
-        (fewer array operations than cars are cheaper as a loop).
+        (fewer array operations than cars are cheaper as a loop). With a C compiler the
+        whole of every :meth:`Radar.true_return` is one call of a native kernel
+        (:mod:`._native`: the Python path's operations, its numbers bit for bit; ≈ 1 µs
+        per radar in a 5-car platoon instead of ≈ 5), at every size.
     """
+    hits = _native.true_returns(states, bodies,
+                                [None if r is None else r._geometry for r in radars])
+    if hits is not None:
+        out: list[RadarReturn | None] = [None] * len(hits)
+        for i, r in enumerate(radars):
+            if r is not None:
+                r.calls += 1
+                out[i] = r._noisy(r._draw(), hits[i])
+        return out
     n = len(states)
     if n >= SCENE_ARRAY_MIN_CARS:
         return _scene_returns_arrays(radars, states, bodies)
