@@ -15,6 +15,7 @@ rad, m/s, m/s, rad/s) and the input ``u = [D, delta]`` (normalised drive/brake i
 
 from __future__ import annotations
 
+import ctypes
 import math
 from functools import lru_cache
 from typing import Protocol, runtime_checkable
@@ -22,7 +23,7 @@ from typing import Protocol, runtime_checkable
 import casadi as ca
 import numpy as np
 
-from ..codegen import Buffered, compiled
+from ..codegen import Buffered, casadi_source, compiled, compiled_c, compiled_extension
 from .nominal import NU, NX, dynamics_expr, rk4_expr
 from .params import PAPER_CAR, VehicleParams
 from .disturbance import Disturbance, DisturbanceConfig, as_disturbance_config
@@ -71,6 +72,20 @@ def check_dt(dt) -> float:
 
 
 @lru_cache(maxsize=64)
+def _period_function(p: PlantParams, n_sub: int) -> ca.Function:
+    """The chain of ``n_sub`` RK4 steps ``(z, u, w, e, h) -> z⁺`` before compilation."""
+    step = rk4_step_symbolic(p)
+    if n_sub == 1:
+        return step
+    chain = step.mapaccum("plant_chain", n_sub)
+    Z, U, W, E, H = (ca.MX.sym(name, size) for name, size in
+                     (("z", NZ), ("u", 2), ("w", NW), ("e", NE), ("h", 1)))
+    zs = chain(Z, ca.repmat(U, 1, n_sub), ca.repmat(W, 1, n_sub), ca.repmat(E, 1, n_sub),
+               ca.repmat(H, 1, n_sub))
+    return ca.Function(f"plant_period{n_sub}", [Z, U, W, E, H], [zs[:, -1]])
+
+
+@lru_cache(maxsize=64)
 def period_integrator(p: PlantParams, n_sub: int) -> ca.Function:
     """:func:`~.plant_model.plant_integrator` ``(z, u, w, e, h) -> z⁺`` with the chain of
     ``n_sub`` RK4 steps compiled as one loop in C.
@@ -82,18 +97,157 @@ def period_integrator(p: PlantParams, n_sub: int) -> ca.Function:
     graph of calls to the separately compiled step costs ≈ 10 µs of call overhead per
     0.1 s period (22 steps). Without a C compiler, :func:`plant_integrator` itself.
     """
-    step = rk4_step_symbolic(p)
-    if n_sub == 1:
-        fn = step
-    else:
-        chain = step.mapaccum("plant_chain", n_sub)
-        Z, U, W, E, H = (ca.MX.sym(name, size) for name, size in
-                         (("z", NZ), ("u", 2), ("w", NW), ("e", NE), ("h", 1)))
-        zs = chain(Z, ca.repmat(U, 1, n_sub), ca.repmat(W, 1, n_sub), ca.repmat(E, 1, n_sub),
-                   ca.repmat(H, 1, n_sub))
-        fn = ca.Function(f"plant_period{n_sub}", [Z, U, W, E, H], [zs[:, -1]])
+    fn = _period_function(p, n_sub)
     out = compiled(fn)
     return plant_integrator(p, n_sub) if out is fn else out
+
+
+_PERIOD_CALL = r"""
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <stdint.h>
+#include <string.h>
+
+typedef int (*casadi_fn)(const double **, double **, long long *, double *, int);
+
+/* n (<= 64) floats of a 1-D float64 buffer (any stride) into out; 0 and an error set if
+   it is not one */
+static int get(PyObject *obj, Py_ssize_t n, double *out, int writable, Py_buffer *keep) {
+    Py_buffer b;
+    int flags = PyBUF_STRIDES | PyBUF_FORMAT | (writable ? PyBUF_WRITABLE : 0);
+    if (PyObject_GetBuffer(obj, &b, flags) < 0) return 0;
+    if (b.ndim != 1 || b.itemsize != 8 || strcmp(b.format, "d") != 0 || b.shape[0] != n
+            || (writable && b.strides[0] != 8)) {
+        PyBuffer_Release(&b);
+        PyErr_SetString(PyExc_ValueError, "period: float64 vectors of the function's sizes");
+        return 0;
+    }
+    for (Py_ssize_t i = 0; i < n; ++i) out[i] = *(double *)((char *)b.buf + i * b.strides[0]);
+    if (keep) *keep = b;
+    else PyBuffer_Release(&b);
+    return 1;
+}
+
+/* period(fn, sizes, work, z, u, w, e, h): z <- fn(z, u, w, e, h) in place, for a CasADi
+   function fn (entry point address) of inputs of sizes[0..3] (z: also the output) and a
+   scalar h; sizes[4..7] its sz_arg, sz_res, sz_iw, sz_w; work a float64 buffer of at
+   least sz_arg + sz_res + sz_iw + sz_w entries */
+static PyObject *period(PyObject *self, PyObject *const *a, Py_ssize_t n) {
+    if (n != 8) {
+        PyErr_SetString(PyExc_TypeError, "period takes 8 arguments");
+        return NULL;
+    }
+    casadi_fn fn = (casadi_fn)PyLong_AsVoidPtr(a[0]);
+    if (PyErr_Occurred()) return NULL;
+    long long sz[8];
+    PyObject *sizes = a[1];
+    if (!PyTuple_Check(sizes) || PyTuple_GET_SIZE(sizes) != 8) {
+        PyErr_SetString(PyExc_TypeError, "period: sizes is a tuple of 8 ints");
+        return NULL;
+    }
+    for (int i = 0; i < 8; ++i) sz[i] = PyLong_AsLongLong(PyTuple_GET_ITEM(sizes, i));
+    double h = PyFloat_AsDouble(a[7]);
+    if (PyErr_Occurred()) return NULL;
+    for (int i = 0; i < 4; ++i)
+        if (sz[i] < 1 || sz[i] > 64) {
+            PyErr_SetString(PyExc_ValueError, "period: input sizes in 1..64");
+            return NULL;
+        }
+    if (sz[4] < 5 || sz[5] < 1 || sz[6] < 0 || sz[7] < 0) {
+        PyErr_SetString(PyExc_ValueError, "period: bad work sizes");
+        return NULL;
+    }
+    double z0[64], u[64], w[64], e[64];
+    Py_buffer zb, wb;
+    if (PyObject_GetBuffer(a[2], &wb, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | PyBUF_WRITABLE) < 0)
+        return NULL;
+    if (wb.itemsize != 8 || strcmp(wb.format, "d") != 0
+            || wb.len < 8 * (sz[4] + sz[5] + sz[6] + sz[7])) {
+        PyBuffer_Release(&wb);
+        PyErr_SetString(PyExc_ValueError, "period: work too small");
+        return NULL;
+    }
+    if (!get(a[3], sz[0], z0, 1, &zb)) {
+        PyBuffer_Release(&wb);
+        return NULL;
+    }
+    PyObject *ret = NULL;
+    if (get(a[4], sz[1], u, 0, NULL) && get(a[5], sz[2], w, 0, NULL)
+            && get(a[6], sz[3], e, 0, NULL)) {
+        const double **arg = (const double **)wb.buf;
+        double **res = (double **)((char *)wb.buf + 8 * sz[4]);
+        long long *iw = (long long *)((char *)wb.buf + 8 * (sz[4] + sz[5]));
+        double *work = (double *)((char *)wb.buf + 8 * (sz[4] + sz[5] + sz[6]));
+        arg[0] = z0; arg[1] = u; arg[2] = w; arg[3] = e; arg[4] = &h;
+        res[0] = (double *)zb.buf;
+        if (fn(arg, res, iw, work, 0))
+            PyErr_SetString(PyExc_RuntimeError, "the compiled plant period reported a failure");
+        else {
+            Py_INCREF(Py_None);
+            ret = Py_None;
+        }
+    }
+    PyBuffer_Release(&zb);
+    PyBuffer_Release(&wb);
+    return ret;
+}
+
+static PyMethodDef methods[] = {
+    {"period", (PyCFunction)(void (*)(void))period, METH_FASTCALL, NULL},
+    {NULL, NULL, 0, NULL}};
+
+static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "pmpc_plant_calls", NULL, -1,
+                                    methods};
+
+PyMODINIT_FUNC PyInit_pmpc_plant_calls(void) { return PyModule_Create(&module); }
+"""
+
+_CALLS: list = []  # [module or None] once tried
+
+
+class _NativePeriod:
+    """The compiled period of :func:`period_integrator` (the very library
+    :func:`~platoonmpc.codegen.compiled` built and CasADi loaded: the same machine code)
+    called from a small extension module on the plant's own arrays: ``z`` updated in
+    place, no copies in or out, no CasADi call layer (measured: ≈ 1 µs of a step's
+    ≈ 26 µs, the compiled RK4 chain being the rest).
+    :meth:`make` gives None where it cannot (no compiler, no Python headers), and the
+    plant calls the function through :class:`~platoonmpc.codegen.Buffered` instead."""
+
+    def __init__(self, mod, addr: int, sizes: tuple, lib):
+        self._period, self._addr, self._sizes, self._lib = mod.period, addr, sizes, lib
+        self._work = np.zeros(sum(sizes[4:]) + 1)  # this plant's own work memory
+
+    @classmethod
+    def make(cls, p: PlantParams, n_sub: int) -> "_NativePeriod | None":
+        if not _CALLS:
+            _CALLS.append(compiled_extension("pmpc_plant_calls", _PERIOD_CALL))
+        entry = _native_entry(p, n_sub) if _CALLS[0] is not None else None
+        return None if entry is None else cls(_CALLS[0], *entry)
+
+    def __call__(self, z: np.ndarray, u: np.ndarray, w: np.ndarray, e: np.ndarray,
+                 h: float) -> None:
+        """``z`` ← the period from ``z`` (in place)."""
+        self._period(self._addr, self._sizes, self._work, z, u, w, e, h)
+
+
+@lru_cache(maxsize=64)
+def _native_entry(p: PlantParams, n_sub: int):
+    """(entry point address, sizes, library) of :func:`period_integrator`'s compiled code,
+    or None where it is not compiled."""
+    fn = _period_function(p, n_sub)
+    if period_integrator(p, n_sub).class_name() != "External":  # interpreted: no library
+        return None
+    lib = compiled_c(fn.name(), casadi_source(fn))  # the same cache entry: the same library
+    if lib is None:
+        return None
+    work = [ctypes.c_longlong() for _ in range(4)]
+    getattr(lib, f"{fn.name()}_work")(*(ctypes.byref(v) for v in work))
+    ins = tuple(fn.nnz_in(i) for i in range(4))
+    if fn.n_in() != 5 or fn.n_out() != 1 or fn.nnz_in(4) != 1 or fn.nnz_out(0) != ins[0]:
+        return None
+    addr = ctypes.cast(getattr(lib, fn.name()), ctypes.c_void_p).value
+    return addr, ins + tuple(int(v.value) for v in work), lib
 
 
 def sub_steps(dt: float, max_step: float) -> int:
@@ -153,10 +307,12 @@ class DualTrackPlant:
         self._env = Disturbance(self.disturbance, self.params, root)  # 3rd stream if turbulent
         self._e: np.ndarray | None = None  # disturbance input of the last step
         self._w_std = np.asarray(self.noise.process_std, dtype=float)
+        self._w_on = bool(self._w_std.any())
         self._y_std = np.asarray(self.noise.measurement_std, dtype=float)
         self._w = np.zeros(NW)
         self._z = np.zeros(NZ)
-        self._period: dict[int, Buffered] = {}  # this plant's own call buffers per sub-step count
+        self._period: dict[int, object] = {}  # this plant's own call per sub-step count
+        self._steps: dict[float, tuple] = {}  # per step length: (native, call, sub-step)
 
     @property
     def state(self) -> np.ndarray:
@@ -191,16 +347,37 @@ class DualTrackPlant:
                 and math.isfinite(u[0]) and math.isfinite(u[1])):  # else: check, or say why
             u = check_vector("u", u, NU)
         dt = check_dt(dt)
-        n = sub_steps(dt, self.sub_step)
-        if self._w_std.any():
+        call = self._steps.get(dt)
+        if call is None:
+            call = self._step_call(dt)
+        if self._w_on:
             self._w = self._w_std * self._rng_w.standard_normal(NW)
         # wind and road under the car at the step's start, held over it (as u and w are)
         self._e = self._env.sample(self._z, dt)
-        fn = self._period.get(n)
-        if fn is None:  # through NumPy buffers: the DM conversion cost 35 of 83 µs a step
-            fn = self._period[n] = Buffered(period_integrator(self.params, n))
-        self._z = fn(self._z, u, self._w, self._e, dt / n)[0].copy()
+        native, fn, h = call
+        if native:
+            fn(self._z, u, self._w, self._e, h)
+        else:  # through NumPy buffers: the DM conversion cost 35 of 83 µs a step
+            self._z = fn(self._z, u, self._w, self._e, h)[0].copy()
         return self._z[:NX].copy()
+
+    def _step_call(self, dt: float) -> tuple:
+        """(native, call, sub-step) of a step of ``dt`` (kept for the next ones): the
+        compiled period of ``n = sub_steps(dt, sub_step)`` RK4 steps of ``dt / n``."""
+        n = sub_steps(dt, self.sub_step)
+        fn = self._period.get(n)
+        if fn is None:
+            fn = self._period[n] = self._period_call(n)
+        call = (isinstance(fn, _NativePeriod), fn, dt / n)
+        if len(self._steps) < 256:  # a caller varying dt at every step: not without bound
+            self._steps[dt] = call
+        return call
+
+    def _period_call(self, n: int):
+        """The period of ``n`` sub-steps through its :class:`_NativePeriod` (``z`` in
+        place), else :class:`~platoonmpc.codegen.Buffered` (a new ``z``)."""
+        fn = _NativePeriod.make(self.params, n)
+        return fn if fn is not None else Buffered(period_integrator(self.params, n))
 
     def measure(self) -> np.ndarray:
         """The 6-state with seeded Gaussian measurement noise (``noise.measurement_std``)."""
