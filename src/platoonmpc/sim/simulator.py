@@ -353,17 +353,17 @@ class StepRecord(NamedTuple):
         """The record of a car step."""
         res = out.result
         gp_on = res.lane_margin is not None
-        return cls(command=np.asarray(out.command, float), u=np.asarray(res.u, float),
-                   s0=res.s0, e_c=res.e_c, e_l=res.e_l, s_ref=out.s_ref, v_ref=out.v_ref,
-                   slack_max=res.slack_max, qp_status=int(res.qp_status),
-                   fallback=_FALLBACK[res.fallback],
-                   tight_lane_max_m=float(res.lane_margin.max()) if gp_on else 0.0,
-                   tight_gap_max_m=float(res.gap_margin.max()) if gp_on else 0.0,
-                   front_s=out.front_s, front_sigma=out.front_sigma,
-                   heard=out.neighbours_heard, regime=int(out.regime), gap=out.gap,
-                   est_ms=out.est_ms, timings={k: res.timings[k] for k in TIMING_KEYS},
-                   x_hat=out.x_hat, lane_margin=res.lane_margin, gap_margin=res.gap_margin,
-                   broadcast=out.message is not None)
+        tm = res.timings
+        # the fields in their order, positionally (keywords cost ~1 of ~2 µs per car step)
+        return cls._make((
+            np.asarray(out.command, float), np.asarray(res.u, float),  # command, u
+            res.s0, res.e_c, res.e_l, out.s_ref, out.v_ref, res.slack_max,
+            int(res.qp_status), _FALLBACK[res.fallback],  # qp_status, fallback
+            float(res.lane_margin.max()) if gp_on else 0.0,  # tight_lane_max_m
+            float(res.gap_margin.max()) if gp_on else 0.0,  # tight_gap_max_m
+            out.front_s, out.front_sigma, out.neighbours_heard, int(out.regime),  # .. regime
+            out.gap, out.est_ms, {k: tm[k] for k in TIMING_KEYS},  # gap, est_ms, timings
+            out.x_hat, res.lane_margin, res.gap_margin, out.message is not None))
 
 
 class World:
