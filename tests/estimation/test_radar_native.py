@@ -127,3 +127,22 @@ def test_hypot_is_math_hypot():
         for y in special + [math.nan]:
             a, b = h(x, y), math.hypot(x, y)
             assert struct.pack("<d", a) == struct.pack("<d", b) or (math.isnan(a) and math.isnan(b))
+
+
+def test_long_platoon_equals_the_python_path():
+    """Many cars beyond reach (the kernel's early rejection) and beside the platoon."""
+    rng = np.random.default_rng(8)
+    for trial in range(6):
+        n = 120
+        states, bodies = [], []
+        for i in range(n):
+            lane = rng.choice([0.0, 0.0, 3.5, -3.5])
+            states.append(np.array([12.0 * (n - i) + rng.normal(0, 2.0), lane + rng.normal(0, .3),
+                                    rng.normal(0, 0.02), rng.uniform(15, 30), 0.0,
+                                    rng.normal(0, 0.01)]))
+            bodies.append((float(rng.uniform(4, 12)), 1.8))
+        radars = [Radar(CFGS[trial % len(CFGS)], ego_length_m=bodies[i][0]) for i in range(n)]
+        got = _native.true_returns(states, bodies, [r._geometry for r in radars])
+        want = python_path(radars, states, bodies)
+        assert [bits(g) for g in got] == [bits(w) for w in want]
+        assert sum(w is not None for w in want) > n // 2

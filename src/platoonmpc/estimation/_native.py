@@ -227,8 +227,16 @@ static int true_return(Py_ssize_t i, const geom_t *g, Py_ssize_t n, const double
         const double *t = S + 6 * j;
         double dx = t[0] - xs, dy = t[1] - ys;
         double xc = c * dx + s * dy, yc = -s * dx + c * dy;
+        /* behind, or beyond reach by one coordinate alone, which spares the far cars'
+           hypot: the hypot is within 1e-12 of the exact norm, so at least each
+           |coordinate| (1 - 1e-12), and so is the bound (rounding is monotone) */
+        if (xc + rb[j] <= 0.0 || fabs(xc) * (1.0 - 1e-12) - rb[j] > reach
+                || fabs(yc) * (1.0 - 1e-12) - rb[j] > reach) {
+            ++k;
+            continue;
+        }
         double lower = py_hypot(xc, yc) - rb[j];
-        if (!(xc + rb[j] <= 0.0 || lower > reach)) {
+        if (!(lower > reach)) {
             /* insertion by (lower, k): list.sort of the tuples (no NaN here: finite input) */
             Py_ssize_t p = m;
             while (p > 0 && ahead[p - 1].lower > lower) { ahead[p] = ahead[p - 1]; --p; }

@@ -39,8 +39,10 @@ noise of step k does not depend on what was in view before.
 
 One call costs a few microseconds per car in the scene (pure float arithmetic: for the
 handful of cars of a platoon it is faster than NumPy's per-call overhead). The world
-measures every car's radar on the same scene with :func:`scene_returns`, which from
-:data:`SCENE_ARRAY_MIN_CARS` cars on finds the cars around each sensor with array
+measures every car's radar on the same scene with :func:`scene_returns`: with a C
+compiler all the true returns in one call of a native kernel (:mod:`._native`, the same
+operations and numbers as :meth:`Radar.true_return`, which stays the reference), else
+from :data:`SCENE_ARRAY_MIN_CARS` cars on with the cars around each sensor found by array
 operations over all pairs, so that a long platoon's cost per car does not grow with the
 cars within a radar's reach (the same returns, draw for draw).
 """
@@ -337,10 +339,11 @@ def scene_returns(radars: Sequence["Radar | None"], states: Sequence[Pose],
         (:func:`_scene_returns_arrays`): a radar of 150 m in a long platoon with a car
         every 15 m has ≈ 20 cars around it, and the loop's Python iterations cost ≈ 2 µs
         each, so its cost per car would grow with the platoon; below, that call itself
-        (fewer array operations than cars are cheaper as a loop). With a C compiler the
-        whole of every :meth:`Radar.true_return` is one call of a native kernel
-        (:mod:`._native`: the Python path's operations, its numbers bit for bit; ≈ 1 µs
-        per radar in a 5-car platoon instead of ≈ 5), at every size.
+        (fewer array operations than cars are cheaper as a loop). With a C compiler
+        every :meth:`Radar.true_return` of the scene is one call of a native kernel
+        instead, at every size (:mod:`._native`: the Python path's operations, its
+        numbers bit for bit; in the 5-car closed loop the radars' ≈ 18 µs per car and
+        step became ≈ 4), and only the noise is added here.
     """
     hits = _native.true_returns(states, bodies,
                                 [None if r is None else r._geometry for r in radars])
@@ -361,8 +364,9 @@ def scene_returns(radars: Sequence["Radar | None"], states: Sequence[Pose],
 
 
 SCENE_ARRAY_MIN_CARS = 9
-"""From this many cars on, :func:`scene_returns` uses array operations (measured: the
-same cost per car at 8 cars, 9 against 18 µs at 20, 9 against 26 at 30)."""
+"""From this many cars on, :func:`scene_returns` without the native kernel uses array
+operations (measured: the same cost per car at 8 cars, 9 against 18 µs at 20, 9 against
+26 at 30)."""
 
 
 def _scene_returns_arrays(radars, states, bodies) -> list[RadarReturn | None]:
