@@ -210,7 +210,9 @@ class _NativePeriod:
     :func:`~platoonmpc.codegen.compiled` built and CasADi loaded: the same machine code)
     called from a small extension module on the plant's own arrays: ``z`` updated in
     place, no copies in or out, no CasADi call layer (measured: ≈ 1 µs of a step's
-    ≈ 26 µs, the compiled RK4 chain being the rest).
+    ≈ 26 µs in a tight loop, the compiled RK4 chain being the rest; in the 5-car closed
+    loop, with its cold caches, the step went from ≈ 33 to ≈ 28 µs with this plant's
+    other trims).
     :meth:`make` gives None where it cannot (no compiler, no Python headers), and the
     plant calls the function through :class:`~platoonmpc.codegen.Buffered` instead."""
 
