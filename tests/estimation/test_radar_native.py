@@ -1,6 +1,6 @@
 """The radar's scene kernel (estimation/_native.py) against the Python path, bit for bit:
 every radar's true return on random scenes (overlapping bodies, κ = 0, cars behind, beyond
-reach, on the cone edges, tied), and its port of CPython's math.hypot."""
+reach, on the cone edges, tied)."""
 
 from __future__ import annotations
 
@@ -17,7 +17,7 @@ from platoonmpc.estimation.radar import Radar, RadarConfig, Target, scene_return
 @pytest.fixture(autouse=True)
 def need_kernel():
     if _native.kernel() is None:
-        pytest.skip("no scene kernel (no compiler, no Python headers, not CPython 3.11)")
+        pytest.skip("no scene kernel (no compiler, no Python headers, not CPython)")
 
 
 def bits(x):
@@ -110,23 +110,6 @@ def test_scenes_it_does_not_take_are_left_to_python():
     # ... and the Python path then says why, as without the kernel
     with pytest.raises(ValueError):
         scene_returns([Radar(RadarConfig()), None], [np.zeros(5), ok[1]], body)
-
-
-def test_hypot_is_math_hypot():
-    rng = np.random.default_rng(11)
-    h = _native.kernel().hypot
-    vals = np.concatenate([rng.normal(0, 1, 200_000) * 10.0 ** rng.integers(-12, 12, 200_000),
-                           rng.uniform(-200, 200, 200_000)])
-    xs, ys = vals.tolist(), rng.permutation(vals).tolist()
-    for x, y in zip(xs, ys):
-        a, b = h(x, y), math.hypot(x, y)
-        assert a == b, (x, y)
-    special = [0.0, -0.0, 5e-324, -5e-324, 1e-310, 2.2250738585072014e-308, 1e308, -1.7e308,
-               math.inf, -math.inf, 1.0, 3.0, 4.0]
-    for x in special + [math.nan]:
-        for y in special + [math.nan]:
-            a, b = h(x, y), math.hypot(x, y)
-            assert struct.pack("<d", a) == struct.pack("<d", b) or (math.isnan(a) and math.isnan(b))
 
 
 def test_long_platoon_equals_the_python_path():

@@ -13,11 +13,11 @@ the reference.
 **The same numbers.** The kernel does the Python path's float operations in its order,
 with floating-point contraction off (no fused multiply-adds: Python's arithmetic rounds
 every product), and the functions Python's ``math`` calls: the C library's ``sin``,
-``cos`` (through pointers, so the compiler neither merges a pair into ``sincos`` nor
-substitutes its own) and ``atan2`` (with CPython's own cases for a zero or infinite
-argument), and CPython 3.11's ``math.hypot``, which is not the C library's ``hypot`` but
-its own compensated norm (``vector_norm`` of Modules/mathmodule.c, ported below; another
-interpreter version gets no kernel). The builtins ``min``, ``max`` and ``abs`` with their
+``cos`` and ``atan2`` (through pointers, so the compiler neither merges a pair into
+``sincos`` nor substitutes its own; on the finite values the kernel takes, C99's
+``atan2`` and Python's agree, signed zeros included), and the distance
+``sqrt(a² + b²)`` of :func:`~platoonmpc.estimation.radar._norm` (the Python path does not
+use ``math.hypot``, whose algorithm is CPython's own and changes between versions). The builtins ``min``, ``max`` and ``abs`` with their
 tie rules (the first argument kept on a tie, so a signed zero is kept as there), the
 candidates sorted by (lower bound, order) as ``list.sort`` sorts the tuples, the search
 stopped at the same bound. A scene the kernel does not take (a state not of 6 numbers, a
@@ -49,95 +49,8 @@ static double (*volatile SIN)(double) = sin;  /* never merged into sincos, never
 static double (*volatile COS)(double) = cos;
 static double (*volatile ATAN2)(double, double) = atan2;
 
-/* CPython 3.11 Modules/mathmodule.c vector_norm (math.hypot), asserts left out */
-static double vector_norm(Py_ssize_t n, double *vec, double max, int found_nan) {
-    const double T27 = 134217729.0;     /* ldexp(1.0, 27) + 1.0) */
-    double x, scale, oldcsum, csum = 1.0, frac1 = 0.0, frac2 = 0.0, frac3 = 0.0;
-    double t, hi, lo, h;
-    int max_e;
-    Py_ssize_t i;
-
-    if (isinf(max)) return max;
-    if (found_nan) return NAN;
-    if (max == 0.0 || n <= 1) return max;
-    frexp(max, &max_e);
-    if (max_e >= -1023) {
-        scale = ldexp(1.0, -max_e);
-        for (i = 0; i < n; i++) {
-            x = vec[i];
-            x *= scale;
-            t = x * T27;
-            hi = t - (t - x);
-            lo = x - hi;
-            x = hi * hi;
-            oldcsum = csum;
-            csum += x;
-            frac1 += (oldcsum - csum) + x;
-            x = 2.0 * hi * lo;
-            oldcsum = csum;
-            csum += x;
-            frac2 += (oldcsum - csum) + x;
-            frac3 += lo * lo;
-        }
-        h = sqrt(csum - 1.0 + (frac1 + frac2 + frac3));
-        x = h;
-        t = x * T27;
-        hi = t - (t - x);
-        lo = x - hi;
-        x = -hi * hi;
-        oldcsum = csum;
-        csum += x;
-        frac1 += (oldcsum - csum) + x;
-        x = -2.0 * hi * lo;
-        oldcsum = csum;
-        csum += x;
-        frac2 += (oldcsum - csum) + x;
-        x = -lo * lo;
-        oldcsum = csum;
-        csum += x;
-        frac3 += (oldcsum - csum) + x;
-        x = csum - 1.0 + (frac1 + frac2 + frac3);
-        return (h + x / (2.0 * h)) / scale;
-    }
-    for (i = 0; i < n; i++) {
-        x = vec[i];
-        x /= max;
-        x = x * x;
-        oldcsum = csum;
-        csum += x;
-        frac1 += (oldcsum - csum) + x;
-    }
-    return max * sqrt(csum - 1.0 + frac1);
-}
-
-/* math.hypot(a, b) (CPython 3.11 math_hypot) */
-static double py_hypot(double a, double b) {
-    double v[2] = {fabs(a), fabs(b)}, max = 0.0;
-    int found_nan = 0;
-    for (int i = 0; i < 2; ++i) {
-        found_nan |= isnan(v[i]);
-        if (v[i] > max) max = v[i];
-    }
-    return vector_norm(2, v, max, found_nan);
-}
-
-/* math.atan2(y, x) (CPython m_atan2) */
-static double py_atan2(double y, double x) {
-    const double pi = 3.141592653589793238462643383279502884197;
-    if (isnan(x) || isnan(y)) return NAN;
-    if (isinf(y)) {
-        if (isinf(x)) {
-            if (copysign(1., x) == 1.) return copysign(0.25 * pi, y);
-            else return copysign(0.75 * pi, y);
-        }
-        return copysign(0.5 * pi, y);
-    }
-    if (isinf(x) || y == 0.) {
-        if (copysign(1., x) == 1.) return copysign(0., y);
-        else return copysign(pi, y);
-    }
-    return ATAN2(y, x);
-}
+/* radar._norm(a, b): sqrt(a a + b b), every operation rounded as Python's */
+static inline double norm2(double a, double b) { return sqrt(a * a + b * b); }
 
 /* builtins max(a, b), min(a, b): the first argument unless the second is greater/less */
 static inline double py_max(double a, double b) { return b > a ? b : a; }
@@ -173,13 +86,13 @@ static int nearest_in_fov(double xc, double yc, double ct, double st, double hl,
     double qx = -(ct * xc + st * yc), qy = st * xc - ct * yc;
     double nx = py_min(py_max(qx, -hl), hl), ny = py_min(py_max(qy, -hw), hw);
     double px = xc + ct * nx - st * ny, py = yc + st * nx + ct * ny;
-    double d0 = py_hypot(px, py);
+    double d0 = norm2(px, py);
     int have_best = 0;
     for (int c = 0; c < g->ncones; ++c) {
         const cone_t *cn = g->cones + c;
         double cand[3];
         int have = 0;
-        if (d0 == 0.0 || (px > 0.0 && fabs(py_atan2(py, px)) <= cn->half)) {
+        if (d0 == 0.0 || (px > 0.0 && fabs(ATAN2(py, px)) <= cn->half)) {
             cand[0] = d0; cand[1] = px; cand[2] = py;
             have = 1;
         } else {
@@ -204,8 +117,8 @@ static int nearest_in_fov(double xc, double yc, double ct, double st, double hl,
 static int in_path(double xc, double yc, double dpsi, double hl, double hw, double kappa,
                    double path_hw) {
     double e = (2.0 * yc - kappa * (xc * xc + yc * yc)) / (
-        1.0 + py_hypot(kappa * xc, 1.0 - kappa * yc));
-    double rel = dpsi - py_atan2(kappa * xc, 1.0 - kappa * yc);
+        1.0 + norm2(kappa * xc, 1.0 - kappa * yc));
+    double rel = dpsi - ATAN2(kappa * xc, 1.0 - kappa * yc);
     double extent = fabs(SIN(rel)) * hl + fabs(COS(rel)) * hw;
     return fabs(e) <= path_hw + extent;
 }
@@ -228,14 +141,14 @@ static int true_return(Py_ssize_t i, const geom_t *g, Py_ssize_t n, const double
         double dx = t[0] - xs, dy = t[1] - ys;
         double xc = c * dx + s * dy, yc = -s * dx + c * dy;
         /* behind, or beyond reach by one coordinate alone, which spares the far cars'
-           hypot: the hypot is within 1e-12 of the exact norm, so at least each
+           norm: norm2 is within 1e-12 of the exact norm, so at least each
            |coordinate| (1 - 1e-12), and so is the bound (rounding is monotone) */
         if (xc + rb[j] <= 0.0 || fabs(xc) * (1.0 - 1e-12) - rb[j] > reach
                 || fabs(yc) * (1.0 - 1e-12) - rb[j] > reach) {
             ++k;
             continue;
         }
-        double lower = py_hypot(xc, yc) - rb[j];
+        double lower = norm2(xc, yc) - rb[j];
         if (!(lower > reach)) {
             /* insertion by (lower, k): list.sort of the tuples (no NaN here: finite input) */
             Py_ssize_t p = m;
@@ -279,7 +192,7 @@ static int true_return(Py_ssize_t i, const geom_t *g, Py_ssize_t n, const double
     double vsx = vx, vsy = vy + om * mx;
     out[0] = b_rng;
     out[1] = (vtx - vsx) * ux + (vty - vsy) * uy;
-    out[2] = py_atan2(b_py, b_px);
+    out[2] = ATAN2(b_py, b_px);
     return 1;
 }
 
@@ -347,7 +260,7 @@ static PyObject *true_returns(PyObject *self, PyObject *const *a, Py_ssize_t nar
         if (!tame(body[0]) || !tame(body[1])) goto decline;
         hl[i] = 0.5 * body[0];
         hw[i] = 0.5 * body[1];
-        rb[i] = py_hypot(hl[i], hw[i]);
+        rb[i] = norm2(hl[i], hw[i]);
     }
     result = PyList_New(n);
     if (result == NULL) goto done;
@@ -393,19 +306,7 @@ done:
     return result;
 }
 
-/* hypot(a, b): py_hypot, for the tests against math.hypot */
-static PyObject *hypot_(PyObject *self, PyObject *const *a, Py_ssize_t nargs) {
-    if (nargs != 2) {
-        PyErr_SetString(PyExc_TypeError, "hypot takes 2 arguments");
-        return NULL;
-    }
-    double x = PyFloat_AsDouble(a[0]), y = PyFloat_AsDouble(a[1]);
-    if (PyErr_Occurred()) return NULL;
-    return PyFloat_FromDouble(py_hypot(x, y));
-}
-
 static PyMethodDef methods[] = {
-    {"hypot", (PyCFunction)(void (*)(void))hypot_, METH_FASTCALL, NULL},
     {"true_returns", (PyCFunction)(void (*)(void))true_returns, METH_FASTCALL, NULL},
     {NULL, NULL, 0, NULL}};
 
@@ -419,11 +320,10 @@ _MODULE: list = []  # [module or None] once tried
 
 
 def kernel():
-    """The extension module (``true_returns``; ``hypot``, its ``math.hypot``, for the
-    tests), or None: no compiler, no Python headers, or
-    an interpreter other than CPython 3.11 (whose ``math.hypot`` the kernel ports)."""
+    """The extension module (``true_returns``), or None: no compiler, no Python headers,
+    or an interpreter other than CPython (the module is built on its C API)."""
     if not _MODULE:
-        ok = sys.implementation.name == "cpython" and sys.version_info[:2] == (3, 11)
+        ok = sys.implementation.name == "cpython"
         _MODULE.append(compiled_extension("pmpc_radar_scene", _SOURCE) if ok else None)
     return _MODULE[0]
 

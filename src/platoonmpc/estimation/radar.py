@@ -70,6 +70,13 @@ _DEFAULT_LENGTH_M = VehicleParams.model_fields["length_m"].default  # the paper 
 _NOISE_BLOCK = 256  # calls per block of pre-drawn noise (amortises the generator's call)
 
 
+def _norm(a: float, b: float) -> float:
+    """``sqrt(a² + b²)``, the radar's distances (correctly rounded operations, so the
+    native kernel of :mod:`._native` gives the same bits; the squares cannot overflow
+    for distances in metres, and their relative error is a few 1e-16)."""
+    return math.sqrt(a * a + b * b)
+
+
 class RadarConfig(Frozen):
     """Forward radar of one car (paper Section IV-B: the ACC regime's onboard sensing).
 
@@ -240,9 +247,9 @@ class Radar:
             dx, dy = Xt - xs, Yt - ys
             xc, yc = c * dx + s * dy, -s * dx + c * dy   # target CoG in the sensor frame
             hl, hw = 0.5 * float(tgt.length_m), 0.5 * float(tgt.width_m)
-            rb = math.hypot(hl, hw)
+            rb = _norm(hl, hw)
             # Cheap rejections first: entirely behind the sensor, or beyond every cone.
-            lower = math.hypot(xc, yc) - rb
+            lower = _norm(xc, yc) - rb
             if xc + rb <= 0.0 or lower > reach:
                 continue
             ahead.append((lower, k, (xc, yc, pt, vxt, vyt, omt, hl, hw)))
@@ -294,7 +301,7 @@ class Radar:
         ``kappa`` [1/m] through the sensor (signed distance in its stable form, exact for
         any κ including 0; the body's extent normal to the course is its support width)."""
         e = (2.0 * yc - kappa * (xc * xc + yc * yc)) / (
-            1.0 + math.hypot(kappa * xc, 1.0 - kappa * yc))
+            1.0 + _norm(kappa * xc, 1.0 - kappa * yc))
         rel = dpsi - math.atan2(kappa * xc, 1.0 - kappa * yc)
         extent = abs(math.sin(rel)) * hl + abs(math.cos(rel)) * hw
         return abs(e) <= self.cfg.path_half_width_m + extent
@@ -312,7 +319,7 @@ class Radar:
 
 
 # Slack [m] of the array form of true_return's rejections (its hypot may differ from
-# math.hypot in the last place): it keeps a few more candidates, never fewer.
+# _norm in the last place): it keeps a few more candidates, never fewer.
 _SCENE_SLACK_M = 1e-6
 
 
@@ -435,7 +442,7 @@ def _nearest_in_fov(xc: float, yc: float, ct: float, st: float, hl: float, hw: f
     qx, qy = -(ct * xc + st * yc), st * xc - ct * yc
     nx, ny = min(max(qx, -hl), hl), min(max(qy, -hw), hw)
     px, py = xc + ct * nx - st * ny, yc + st * nx + ct * ny
-    d0 = math.hypot(px, py)
+    d0 = _norm(px, py)
     best = None
     for half, reach in cones:
         if d0 == 0.0 or (px > 0.0 and abs(math.atan2(py, px)) <= half):
