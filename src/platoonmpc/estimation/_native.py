@@ -17,8 +17,8 @@ every product), and the functions Python's ``math`` calls: the C library's ``sin
 ``sincos`` nor substitutes its own; on the finite values the kernel takes, C99's
 ``atan2`` and Python's agree, signed zeros included), and the distance
 ``sqrt(a² + b²)`` of :func:`~platoonmpc.estimation.radar._norm` (the Python path does not
-use ``math.hypot``, whose algorithm is CPython's own and changes between versions). The builtins ``min``, ``max`` and ``abs`` with their
-tie rules (the first argument kept on a tie, so a signed zero is kept as there), the
+use ``math.hypot``, whose algorithm is CPython's own and changes between versions).
+The builtins ``min``, ``max`` and ``abs`` with their tie rules (the first argument kept on a tie, so a signed zero is kept as there), the
 candidates sorted by (lower bound, order) as ``list.sort`` sorts the tuples, the search
 stopped at the same bound. A scene the kernel does not take (a state not of 6 numbers, a
 value not finite or beyond 1e100 m, where Python's operations could overflow or raise) is
