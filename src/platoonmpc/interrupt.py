@@ -10,8 +10,14 @@ So the caller that owns the process (the CLI, or a user who asks for it) wraps i
 only sets a flag — solvers see no exception and finish the step — and the loop, which
 checks the flag before each step, ends there and raises :class:`Interrupted` carrying
 what was done. Outside a loop (building and compiling controllers, training a GP) SIGINT
-raises :class:`KeyboardInterrupt` at once, as usual; so does a second Ctrl-C. Without
-:func:`graceful_sigint` nothing changes: the library installs no signal handler of its own.
+raises :class:`KeyboardInterrupt` at once, as usual; so does a second Ctrl-C. Such an
+exception can be swallowed on its way: CasADi's SWIG layer calls Python (an argument's
+``shape``) while it picks an overload and clears any exception raised there, so a Ctrl-C
+that lands while a controller's MX graph is built was lost (``bench`` then ran to its end
+and exited 0). So a Ctrl-C raised outside a loop is also remembered, and the next loop
+raises :class:`KeyboardInterrupt` before its first step if nothing has answered it by
+then. Without :func:`graceful_sigint` nothing changes: the library installs no signal
+handler of its own.
 """
 
 from __future__ import annotations
@@ -47,6 +53,7 @@ class _Graceful:
 
     def __init__(self) -> None:
         self.requested = False
+        self.raised = False            # a KeyboardInterrupt raised outside a loop, unanswered
         self.loops = 0                 # simulator loops running (step_boundary depth)
         self._lock = threading.Lock()
 
@@ -54,6 +61,7 @@ class _Graceful:
         if self.loops > 0 and not self.requested:
             self.requested = True      # the loop stops before its next step
             return
+        self.raised = True             # (if it is swallowed, the next loop raises it)
         raise KeyboardInterrupt
 
 
@@ -89,13 +97,17 @@ def step_boundary() -> Iterator[Callable[[], bool]]:
     The loop calls ``stop()`` before each step and, when it returns True, ends and raises
     :class:`Interrupted` with what it did (a loop calls it once more after its last step,
     so a request made during that step is seen too). A request the loop never saw ends
-    the scope with :class:`KeyboardInterrupt`. Outside :func:`graceful_sigint`,
-    ``stop()`` is always False.
+    the scope with :class:`KeyboardInterrupt`; so does, at its entry, a Ctrl-C raised
+    outside a loop that nothing answered (swallowed on its way, module docstring).
+    Outside :func:`graceful_sigint`, ``stop()`` is always False.
     """
     state = _ACTIVE
     if state is None:
         yield _never
         return
+    if state.raised:  # the KeyboardInterrupt of a Ctrl-C before this loop was swallowed
+        state.raised = False
+        raise KeyboardInterrupt
     heeded = False
 
     def stop() -> bool:
