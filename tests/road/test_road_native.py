@@ -75,15 +75,20 @@ def test_resample_equals_np_interp():
         assert same(got, want)
 
 
-@pytest.mark.parametrize("road", [OPEN, CLOSED], ids=["open", "closed"])
-def test_point_projection_equals_the_float_path(road):
-    rng = np.random.default_rng(6)
-    L = road.length
-    for trial in range(2000):
-        s0 = rng.uniform(-20, L + 20)
+def _points_and_guesses(road, seed: int, n: int = 2000):
+    """Points up to ≈ 10 m beside the path (also beyond its ends) with guesses of their
+    progress from exact to 200 m off."""
+    rng = np.random.default_rng(seed)
+    for trial in range(n):
+        s0 = rng.uniform(-20, road.length + 20)
         fr = numpy_path(road, "frame", np.array([s0]))
         x, y = fr.xy[0] + fr.normal[0] * rng.normal(0, 3.0)
-        guess = s0 + rng.normal(0, (0.0, 0.01, 1.0, 15.0, 200.0)[trial % 5])
+        yield x, y, s0 + rng.normal(0, (0.0, 0.01, 1.0, 15.0, 200.0)[trial % 5])
+
+
+@pytest.mark.parametrize("road", [OPEN, CLOSED], ids=["open", "closed"])
+def test_point_projection_equals_the_float_path(road):
+    for x, y, guess in _points_and_guesses(road, seed=6):
         got = road.project_point(x, y, guess)
         want = numpy_path(road, "project_point", x, y, guess)
         assert np.array_equal(np.array(got), np.array(want))
@@ -170,13 +175,7 @@ def test_resample_strided_and_ctypes_paths_agree():
 def test_project_point_heading_is_project_point_then_heading_point(road):
     """One call (open path) or two (closed, or no kernels): the same four floats, bit for
     bit, as project_point and heading_point at its s on the float path."""
-    rng = np.random.default_rng(7)
-    L = road.length
-    for trial in range(2000):
-        s0 = rng.uniform(-20, L + 20)
-        fr = numpy_path(road, "frame", np.array([s0]))
-        x, y = fr.xy[0] + fr.normal[0] * rng.normal(0, 3.0)
-        guess = s0 + rng.normal(0, (0.0, 0.01, 1.0, 15.0, 200.0)[trial % 5])
+    for x, y, guess in _points_and_guesses(road, seed=7):
         got = road.project_point_heading(x, y, guess)
         s, e_c, e_l = numpy_path(road, "project_point", x, y, guess)
         want = (s, e_c, e_l, numpy_path(road, "heading_point", s))

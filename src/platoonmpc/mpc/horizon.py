@@ -341,7 +341,7 @@ class RecedingHorizonController:
     def _shift(self) -> None:
         """Plan one stage on; the new tail state from ``g`` with the last input repeated."""
         if self._glue is not None:  # the shifts and g's inputs in one native call
-            g = self._g_cruise if self.xbar[-1, 3] >= self._v_cruise else self._g  # (x̄_N−1 to be)
+            g = self._tail_map(self.xbar[-1, 3])  # (x̄_N, x̄_N−1 once shifted)
             try:
                 self._glue.shift(self.xbar, self.ubar, *g.inputs)
             except (TypeError, ValueError, BufferError):  # a plan of other arrays: NumPy below
@@ -352,17 +352,23 @@ class RecedingHorizonController:
         self.xbar[:-1] = self.xbar[1:]
         self.ubar[:-1] = self.ubar[1:]
         args = (self.xbar[-2], self.ubar[-1]) + ((self.ubar[-2],) if self._lagged else ())
-        g = self._g_cruise if self.xbar[-2, 3] >= self._v_cruise else self._g
-        self.xbar[-1] = g(*args)[0]
+        self.xbar[-1] = self._tail_map(self.xbar[-2, 3])(*args)[0]
+
+    def _tail_map(self, vx: float):
+        """The shift's map ``g`` for a tail at speed ``vx``: the cruise map at and above
+        the cruise speed, the full one below."""
+        return self._g_cruise if vx >= self._v_cruise else self._g
 
     def _inject(self, state6: np.ndarray, reference) -> tuple[float, float, float]:
         """Measured state at node 0, its progress projected with the plan's as guess."""
-        s0, e_c, e_l, phi = reference.project_point_heading(state6[0], state6[1],
-                                                            self.xbar[0, 6])
         if reference.closed:  # projection wraps into [0, L); the plan's progress does not
+            s0, e_c, e_l = reference.project_point(state6[0], state6[1], self.xbar[0, 6])
             L, guess = reference.length, float(self.xbar[0, 6])
             s0 = guess + (s0 - guess + L / 2) % L - L / 2
             phi = reference.heading_point(s0)  # (Φ on the plan's lap, not the wrapped s's)
+        else:  # the projection and Φ at it in one call
+            s0, e_c, e_l, phi = reference.project_point_heading(state6[0], state6[1],
+                                                                self.xbar[0, 6])
         x0 = self.xbar[0]
         psi_plan = float(x0[2])
         x0[:6], x0[6] = state6, s0
